@@ -1,14 +1,33 @@
 """Launch the assist controller against the simulated driver (ROS installs with `launch`).
 
-Same parameters as `orthosis bringup`: config/controller.yaml for every node.
+``ros2 launch orthosis_ros bringup.launch.py [cycles:=2] [rate_hz:=100.0] [cycle_time_s:=8.0]
+[assist_level:=1.0] [params_file:=...] [executor:=events|single]``
+
+The nodes, parameters and executor of ``orthosis bringup --mode multi`` (same names and
+defaults; the params file is the installed config/controller.yaml unless given), without its
+summary, --record and --rerun. ``cycles:=0`` runs the gait until stopped.
+
+Start-up differs where bringup's own process did the work: launch configures and then
+activates the lifecycle nodes (their ``autostart`` is off, so each transition is asked for
+once), the safety monitor before the driver, and starts the gait-phase node (publishing at
+once) when the driver is active. Each step happens once: a later deactivation is left alone.
+
+The PyPI wheels ship no ``launch``/``launch_ros``: there, generate_launch_description raises
+RuntimeError, and ``orthosis bringup`` does the same job.
 """
 
-import os
-
 try:
-    from ament_index_python.packages import get_package_share_directory
     from launch import LaunchDescription
+    from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+    from launch.events import matches_action
+    from launch.substitutions import (EnvironmentVariable, LaunchConfiguration,
+                                      PathJoinSubstitution, PythonExpression)
     from launch_ros.actions import LifecycleNode, Node
+    from launch_ros.event_handlers import OnStateTransition
+    from launch_ros.events.lifecycle import ChangeState
+    from launch_ros.parameter_descriptions import ParameterValue
+    from launch_ros.substitutions import FindPackageShare
+    from lifecycle_msgs.msg import Transition
 except ImportError:  # the PyPI wheels ship no launch package
     LaunchDescription = None
 
@@ -16,15 +35,89 @@ except ImportError:  # the PyPI wheels ship no launch package
 def generate_launch_description():
     if LaunchDescription is None:
         raise RuntimeError("the ROS 2 launch package is not installed; use `orthosis bringup`")
-    params = os.path.join(get_package_share_directory("orthosis_ros"), "config",
-                          "controller.yaml")
+    arguments = [
+        DeclareLaunchArgument("cycles", default_value="2",
+                              description="gait cycles to run; 0 runs until stopped"),
+        DeclareLaunchArgument("rate_hz", default_value="100.0", description="control rate"),
+        DeclareLaunchArgument("cycle_time_s", default_value="8.0",
+                              description="gait cycle time (s)"),
+        DeclareLaunchArgument("assist_level", default_value="1.0",
+                              description="share of the required knee torque the device gives"),
+        DeclareLaunchArgument(
+            "params_file",
+            default_value=PathJoinSubstitution([FindPackageShare("orthosis_ros"), "config",
+                                                "controller.yaml"]),
+            description="ros2 params file of the four nodes"),
+        DeclareLaunchArgument(
+            "executor", default_value=EnvironmentVariable("ORTHOSIS_EXECUTOR",
+                                                          default_value="events"),
+            choices=["events", "single"],
+            description="each node process's executor: rclpy's EventsExecutor or "
+                        "SingleThreadedExecutor"),
+    ]
+    params_file = LaunchConfiguration("params_file")
+    rate_hz = ParameterValue(LaunchConfiguration("rate_hz"), value_type=float)
+    cycle_time_s = ParameterValue(LaunchConfiguration("cycle_time_s"), value_type=float)
+    executor_env = {"ORTHOSIS_EXECUTOR": LaunchConfiguration("executor")}
+
+    safety_monitor = LifecycleNode(
+        package="orthosis_ros", executable="safety_monitor", name="safety_monitor",
+        namespace="", output="screen", additional_env=executor_env,
+        parameters=[params_file, {"rate_hz": rate_hz, "cycle_time_s": cycle_time_s,
+                                  "autostart": False}])
+    sim_driver = LifecycleNode(
+        package="orthosis_ros", executable="sim_driver", name="sim_driver",
+        namespace="", output="screen", additional_env=executor_env,
+        parameters=[params_file, {
+            "rate_hz": rate_hz, "cycle_time_s": cycle_time_s,
+            "patient_share": ParameterValue(
+                PythonExpression(["1.0 - float(", LaunchConfiguration("assist_level"), ")"]),
+                value_type=float),
+            "autostart": False}])
+    dynamics = Node(
+        package="orthosis_ros", executable="dynamics", name="dynamics",
+        output="screen", additional_env=executor_env,
+        parameters=[params_file, {
+            "rate_hz": rate_hz, "cycle_time_s": cycle_time_s,
+            "assist_level": ParameterValue(LaunchConfiguration("assist_level"),
+                                           value_type=float)}])
+    gait_phase = Node(
+        package="orthosis_ros", executable="gait_phase", name="gait_phase",
+        output="screen", additional_env=executor_env,
+        parameters=[params_file, {
+            "rate_hz": rate_hz, "cycle_time_s": cycle_time_s,
+            "cycles": ParameterValue(LaunchConfiguration("cycles"), value_type=int),
+            "autostart": True}])
+
     return LaunchDescription([
-        Node(package="orthosis_ros", executable="gait_phase", name="gait_phase",
-             parameters=[params]),
-        Node(package="orthosis_ros", executable="dynamics", name="dynamics",
-             parameters=[params]),
-        LifecycleNode(package="orthosis_ros", executable="safety_monitor",
-                      name="safety_monitor", namespace="", parameters=[params]),
-        LifecycleNode(package="orthosis_ros", executable="sim_driver", name="sim_driver",
-                      namespace="", parameters=[params]),
+        *arguments,
+        # safety monitor: configure (below), then activate once configured
+        RegisterEventHandler(OnStateTransition(
+            target_lifecycle_node=safety_monitor, start_state="configuring",
+            goal_state="inactive", handle_once=True,
+            entities=[EmitEvent(event=ChangeState(
+                lifecycle_node_matcher=matches_action(safety_monitor),
+                transition_id=Transition.TRANSITION_ACTIVATE))])),
+        # the driver is configured once the monitor guards it
+        RegisterEventHandler(OnStateTransition(
+            target_lifecycle_node=safety_monitor, start_state="activating",
+            goal_state="active", handle_once=True,
+            entities=[EmitEvent(event=ChangeState(
+                lifecycle_node_matcher=matches_action(sim_driver),
+                transition_id=Transition.TRANSITION_CONFIGURE))])),
+        RegisterEventHandler(OnStateTransition(
+            target_lifecycle_node=sim_driver, start_state="configuring",
+            goal_state="inactive", handle_once=True,
+            entities=[EmitEvent(event=ChangeState(
+                lifecycle_node_matcher=matches_action(sim_driver),
+                transition_id=Transition.TRANSITION_ACTIVATE))])),
+        # the gait starts once the driver steps the plant
+        RegisterEventHandler(OnStateTransition(
+            target_lifecycle_node=sim_driver, start_state="activating",
+            goal_state="active", handle_once=True, entities=[gait_phase])),
+        safety_monitor,
+        sim_driver,
+        dynamics,
+        EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(safety_monitor),
+                                    transition_id=Transition.TRANSITION_CONFIGURE)),
     ])
