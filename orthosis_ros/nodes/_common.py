@@ -3,6 +3,7 @@ loop."""
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 from pathlib import Path
@@ -14,7 +15,7 @@ from rclpy.executors import ExternalShutdownException
 
 __all__ = ["ParamSpec", "declare_all", "config_path", "run_node", "connection_counts",
            "add_connections_service", "EXECUTORS", "EXECUTOR_ENV", "executor_kind",
-           "node_executor"]
+           "node_executor", "freeze_startup_heap"]
 
 #: executor choices of a node's own process: rclpy's experimental EventsExecutor or the
 #: SingleThreadedExecutor
@@ -149,6 +150,20 @@ def node_executor(node, kind: str | None = None):
     return executor
 
 
+def freeze_startup_heap() -> None:
+    """Keep the objects alive after start-up out of the cyclic garbage collector's passes.
+
+    A node process holds about 66 000 objects once its node is built (numpy, scipy, the message
+    modules, the tables). A full (generation-2) collection over them took 17 ms here, 17
+    periods at 1 kHz, and one comes whenever enough new objects have survived. After
+    :func:`gc.freeze` the collector scans only what the run allocates (0.35 ms -> 0 for a
+    generation-1 pass); the frozen objects are still freed by reference counting. Call it once
+    the nodes are built, before the control loop starts.
+    """
+    gc.collect()
+    gc.freeze()
+
+
 def run_node(node_factory, args=None) -> None:
     """demos talker.py pattern: spin in try, catch Ctrl-C and external shutdown; spun by
     :func:`node_executor` (``$ORTHOSIS_EXECUTOR``: ``events`` default, or ``single``)."""
@@ -158,6 +173,7 @@ def run_node(node_factory, args=None) -> None:
     try:
         node = node_factory()
         executor = node_executor(node)
+        freeze_startup_heap()
         # spin_once in a loop, not executor.spin(): the EventsExecutor's spin() was seen here
         # to stay in C++ at 100 % CPU, running no timer and never letting rclpy's Python SIGINT
         # handler run (the process ignored Ctrl-C); spin_once returns to Python in between
