@@ -83,14 +83,24 @@ def stop_process_groups(procs, timeout_s: float = 5.0) -> None:
             p.wait()
 
 
-def required_matches(local_topics=()) -> dict[str, dict[str, dict[str, int]]]:
+#: (topic, node) pairs of :data:`PIPELINE` the node subscribes to only in some configurations:
+#: the dynamics node reads the measured knees only with PD feedback or the measured-state mode.
+OPTIONAL_SUBSCRIPTIONS = {("/joint_states", "dynamics")}
+
+
+def required_matches(local_topics=(), reported=None) -> dict[str, dict[str, dict[str, int]]]:
     """Per node, the matched endpoints each of its topics needs before the gait starts.
 
     ``local_topics``: topics this process subscribes to (each adds one subscription to its
-    publisher's count). Shape as :func:`orthosis_ros.nodes._common.connection_counts`.
+    publisher's count). ``reported``: the nodes' connection reports so far; an
+    :data:`OPTIONAL_SUBSCRIPTIONS` pair counts only when its node reports that subscription
+    (or has not reported yet). Shape as :func:`orthosis_ros.nodes._common.connection_counts`.
     """
+    reported = reported or {}
     req = {name: {"pub": {}, "sub": {}} for name in NODE_MODULES}
     for topic, (pub, subs) in PIPELINE.items():
+        subs = [s for s in subs if (topic, s) not in OPTIONAL_SUBSCRIPTIONS
+                or s not in reported or topic in reported[s]["sub"]]
         req[pub]["pub"][topic] = len(subs)
         for sub in subs:
             req[sub]["sub"][topic] = 1
@@ -303,7 +313,6 @@ def _wait_connected(executor, node, local_subs, in_process=None, timeout_s=30.0)
 
     from .nodes._common import connection_counts
     in_process = in_process or {}
-    required = required_matches([sub.topic_name for sub in local_subs])
     clients = {name: node.create_client(Trigger, f"/{name}/connections")
                for name in NODE_MODULES if name not in in_process}
     deadline = time.monotonic() + timeout_s
@@ -319,6 +328,7 @@ def _wait_connected(executor, node, local_subs, in_process=None, timeout_s=30.0)
             for name, fut in futures.items():
                 if fut.done() and fut.result() is not None:
                     reported[name] = json.loads(fut.result().message)
+            required = required_matches([sub.topic_name for sub in local_subs], reported)
             missing = unmatched(required, reported)
             missing += [f"this process sub {sub.topic_name} 0/1" for sub in local_subs
                         if sub.get_publisher_count() < 1]
@@ -409,6 +419,8 @@ def run(args) -> int:
         # so the first tick reaches every node (and the bag)
         _wait_connected(executor, rec.node, subs,
                         {n.get_name(): n for n in nodes if n.get_name() in NODE_MODULES})
+        from .nodes._common import freeze_startup_heap
+        freeze_startup_heap()  # no 17 ms collection over the start-up heap mid-run
         cli, fut = _start_gait(rec.node)
         rec.last_reference = time.monotonic()
         deadline = time.monotonic() + args.cycles * args.cycle_time_s * 2.0 + 20.0

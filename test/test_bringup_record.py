@@ -63,3 +63,24 @@ def test_bringup_record_refuses_an_existing_bag(env, tmp_path):
         env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert 'exists' in proc.stderr and 'Traceback' not in proc.stderr
+
+
+@pytest.mark.parametrize('dynamics_sub, driver_needs', [
+    (None, 2),  # no report from the dynamics node yet: assume it subscribes
+    ({'/gait/reference': 1, '/joint_states': 0}, 2),  # PD feedback on: it subscribes
+    ({'/gait/reference': 1}, 1),  # feed-forward: it does not
+])
+def test_start_waits_for_the_dynamics_joint_states_only_when_it_subscribes(dynamics_sub,
+                                                                          driver_needs):
+    """Hand count: joint_states goes to the safety monitor and, with feedback, the dynamics
+    node; the driver's publisher must be matched to exactly those before the gait starts."""
+    from orthosis_ros.bringup import required_matches, unmatched
+    reported = {} if dynamics_sub is None else {'dynamics': {'pub': {}, 'sub': dynamics_sub}}
+    req = required_matches((), reported)
+    assert req['sim_driver']['pub']['/joint_states'] == driver_needs
+    assert ('/joint_states' in req['dynamics']['sub']) == (driver_needs == 2)
+    assert req['safety_monitor']['sub']['/joint_states'] == 1
+    # a driver matched to the monitor only is still waited for when the dynamics node reads
+    driver_report = {'pub': {'/joint_states': 1, '/gait/reference': 0}, 'sub': {}}
+    missing = unmatched({'sim_driver': req['sim_driver']}, {'sim_driver': driver_report})
+    assert ('sim_driver pub /joint_states 1/2' in missing) == (driver_needs == 2)

@@ -424,6 +424,60 @@ def test_dynamics_takes_up_a_published_design_without_restart(ros):
                    for e in (paper, exp_a, exp_b)), o
 
 
+def test_dynamics_pd_feedback_on_measured_knees_and_its_subscription(ros):
+    """kp/kd act on the measured knees (hand calculation over the core's feed-forward); the
+    joint_states subscription exists only while feedback is on (set at run time)."""
+    node, start = ros
+    gait = load_gait("config/gait_reduced.yaml")
+    t_probe = np.array([0.4, 2.0, 5.2])
+    a = analyze_gait(load_body("config/body.yaml"), gait,
+                     fb.load_mechanism("config/mechanism_paper.yaml"), t=t_probe)
+    ff = np.column_stack([a.knees[s].knee_torque_nm for s in ("right", "left")])
+    g = evaluate_gait(gait, t_probe)
+    knees = [JOINTS.index("right_knee"), JOINTS.index("left_knee")]
+    dq, dqd = np.array([0.05, -0.03]), np.array([-0.4, 0.25])  # measured = reference + these
+    kp, kd = 120.0, 7.5
+    out = []
+    node.create_subscription(Float64MultiArray, "dynamics/output",
+                             lambda m: out.append(np.array(m.data)), 1000)
+    pub_ref = node.create_publisher(JointTrajectory, "gait/reference", 10)
+    pub_js = node.create_publisher(JointState, "joint_states", 10)
+    start("dynamics_node", rate_hz=25.0)
+    assert spin_until(node, lambda: node.count_subscribers("gait/reference") >= 1, 20)
+    # feed-forward by default: the measured knees are not read at all
+    spin_until(node, lambda: False, 0.3)  # time for a subscription to be discovered
+    assert node.count_subscribers("joint_states") == 0
+
+    def commands():
+        """Each probe phase with its measured knees until all three answer: cmd (3, 2)."""
+        for _ in range(100):
+            n = len(out)
+            for i, t in enumerate(t_probe):
+                pub_js.publish(joint_state(KNEE_NAMES, g.q[i, knees] + dq,
+                                           g.qd[i, knees] + dqd, [0.0, 0.0]))
+                spin_until(node, lambda: False, 0.02)  # the state before its reference
+                pub_ref.publish(reference_msg(JOINTS, float(t), g.q[i], g.qd[i], g.qdd[i]))
+            spin_until(node, lambda: len(out) >= n + 3, 0.3)
+            got = {round(o[0] * 25): o[3:5] for o in out[n:]}
+            if len(got) == 3:
+                return np.array([got[round(t * 25)] for t in t_probe])
+        pytest.fail("dynamics did not answer the probe phases")
+
+    for name, value in (("kp_nm_per_rad", kp), ("kd_nm_s_per_rad", kd)):
+        assert set_param(node, "dynamics", name, value).successful
+    assert spin_until(node, lambda: node.count_subscribers("joint_states") == 1, 10)
+    expected = ff + kp * (-dq) + kd * (-dqd)  # tau = ff + kp (q_ref - q) + kd (qd_ref - qd)
+    for _ in range(20):  # the first states may still be in flight when the subscription opens
+        got = commands()
+        if np.allclose(got, expected, rtol=0, atol=1e-9):
+            break
+    assert_allclose(got, expected, rtol=0, atol=1e-9)
+    for name in ("kp_nm_per_rad", "kd_nm_s_per_rad"):
+        assert set_param(node, "dynamics", name, 0.0).successful
+    assert spin_until(node, lambda: node.count_subscribers("joint_states") == 0, 10)
+    assert_allclose(commands(), ff, rtol=0, atol=1e-9)  # back to the feed-forward alone
+
+
 def test_bad_parameters_refused(ros):
     node, start = ros
     start("safety_monitor", rate_hz=50.0)
@@ -458,14 +512,22 @@ def test_driver_watchdog_zeroes_torque(ros):
     assert status[-1][0] == 0.0
 
 
-def test_multi_process_bringup_measures_every_sample_without_safety_events(ros):
+@pytest.mark.parametrize("pd", [False, True], ids=["feed_forward", "pd_feedback"])
+def test_multi_process_bringup_measures_every_sample_without_safety_events(ros, tmp_path, pd):
     """One 8 s cycle at 100 Hz, one process per node: the gait starts only once every hop is
-    matched, so no tick is lost and no input looks stale at start-up."""
+    matched, so no tick is lost and no input looks stale at start-up. With PD feedback the
+    dynamics node also reads joint_states, and the start waits for that match too."""
     node, _ = ros
     env = dict(os.environ, PYTHONPATH=str(Path.cwd()) + os.pathsep
                + os.environ.get("PYTHONPATH", ""))
+    params = yaml.safe_load(Path(PARAMS).read_text())
+    if pd:
+        params["dynamics"]["ros__parameters"].update(kp_nm_per_rad=50.0, kd_nm_s_per_rad=2.0)
+    params_file = tmp_path / "controller.yaml"
+    params_file.write_text(yaml.safe_dump(params))
     proc = subprocess.run([sys.executable, "-m", "orthosis_ros.cli", "bringup", "--mode", "multi",
-                           "--cycles", "1"], env=env, capture_output=True, text=True, timeout=120)
+                           "--cycles", "1", "--params-file", str(params_file)], env=env,
+                          capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     ticks = re.search(r"(\d+)/(\d+) phase ticks, (\d+) measured samples", proc.stdout)
     assert ticks is not None, proc.stdout

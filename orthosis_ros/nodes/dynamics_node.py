@@ -1,6 +1,7 @@
 """Dynamics node: per phase sample, feed-forward knee torque and pinion motor command.
 
-In: ``gait/reference``, ``joint_states`` (measured knees), ``safety/state``,
+In: ``gait/reference``, ``joint_states`` (measured knees; subscribed only while
+``kp_nm_per_rad``, ``kd_nm_s_per_rad`` or ``use_measured_state`` asks for them), ``safety/state``,
 ``mechanism/design`` (Float64MultiArray ``[s, p, q, l (m), mounting (rad), direction, branch]``,
 taken up without a restart; also the optimiser's design YAML, std_msgs/String on
 ``/orthosis/mechanism_design``, transient local, as ``orthosis optimize --publish`` sends it).
@@ -70,7 +71,8 @@ class DynamicsNode(Node):
         self.msg_motor = joint_state(PINION_NAMES, None, [0.0, 0.0], [0.0, 0.0])
         self.msg_out = float_array([0.0] * len(OUTPUT_LABELS), OUTPUT_LABELS)
         self.create_subscription(JointTrajectory, "gait/reference", self._on_reference, 10)
-        self.create_subscription(JointState, "joint_states", self._on_joint_states, 10)
+        self.sub_js = None  # joint_states, only while the command uses the measured knees
+        self._subscribe_measured()
         self.create_subscription(String, "safety/state", self._on_safety, 10)
         self.create_subscription(Float64MultiArray, "mechanism/design", self._on_design, 10)
         # transient local: a design published before this node started is still delivered
@@ -96,6 +98,24 @@ class DynamicsNode(Node):
         for prm in params:
             self.p[prm.name] = prm.value
         self.ctl.config = self._config(self.p)
+        self._subscribe_measured()
+
+    def _subscribe_measured(self) -> None:
+        """Subscribe to ``joint_states`` while PD feedback or the measured-state mode is on.
+
+        Pure feed-forward on the reference (the defaults) never reads the measured knees, and a
+        subscription costs its process ~0.1 ms of CPU per message on the executor's path here,
+        whether or not the callback uses it: at 1 kHz a tenth of a core for nothing.
+        """
+        c = self.ctl.config
+        needed = c.kp_nm_per_rad > 0 or c.kd_nm_s_per_rad > 0 or c.use_measured_state
+        if needed and self.sub_js is None:
+            self.sub_js = self.create_subscription(JointState, "joint_states",
+                                                   self._on_joint_states, 10)
+        elif not needed and self.sub_js is not None:
+            self.destroy_subscription(self.sub_js)
+            self.sub_js = None
+            self.knee_q = self.knee_qd = None
 
     def _on_joint_states(self, msg: JointState) -> None:
         try:
