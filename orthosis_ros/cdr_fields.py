@@ -1,0 +1,145 @@
+"""The few fields the control path reads, straight from a message's CDR bytes (no rclpy).
+
+Turning a taken message into its Python object is most of a node's work per tick here: for a
+``JointTrajectory`` with 8 joints, the generated ``convert_to_py`` builds a header, a time,
+eight strings, a point with four arrays and a duration (about a quarter of the safety monitor's
+CPU at 1 kHz, profiled with py-spy). A raw subscription (``create_subscription(...,
+raw=True)``, public rclpy API) hands over the serialized bytes instead, and the nodes read what
+they use: the stamp and the in-cycle time of a reference, the stamp, names and arrays of a joint
+state. Plain CDR (XCDR1, as rmw_fastrtps_cpp writes it), either byte order; anything else is a
+``ValueError`` naming what it found.
+
+Layout (OMG CDR): a 4-byte encapsulation header (representation id ``00 00`` big endian,
+``00 01`` little endian, then 2 option bytes); every primitive aligned to its size relative to
+the end of that header; a string is a uint32 length counting its NUL terminator, then the
+bytes; a sequence is a uint32 count, then its elements.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import NamedTuple
+
+__all__ = ["ReferenceFields", "JointStateFields", "reference_fields", "joint_state_fields"]
+
+_ORDER = {b"\x00\x00": ">", b"\x00\x01": "<"}
+# per byte order: one uint32, (int32 sec, uint32 nanosec)
+_U32 = {e: struct.Struct(e + "I") for e in "<>"}
+_TIME = {e: struct.Struct(e + "iI") for e in "<>"}
+
+
+class ReferenceFields(NamedTuple):
+    """Of a ``trajectory_msgs/JointTrajectory``: header stamp and the first point's
+    ``time_from_start`` (the in-cycle phase time, s)."""
+
+    stamp_sec: int
+    stamp_nanosec: int
+    t_cycle_s: float
+
+
+class JointStateFields(NamedTuple):
+    """Of a ``sensor_msgs/JointState``: header stamp, names and the three arrays (tuples of
+    floats; an array may be empty, as the message allows)."""
+
+    stamp_sec: int
+    stamp_nanosec: int
+    name: list[str]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+def _order(buf: bytes, type_name: str) -> str:
+    order = _ORDER.get(bytes(buf[:2]))
+    if order is None:
+        raise ValueError(f"{type_name}: not plain CDR (encapsulation {bytes(buf[:4]).hex()}; "
+                         "expected 0000 or 0001)")
+    return order
+
+
+def _doubles(order: str, u32, buf, pos: int) -> tuple[tuple[float, ...], int]:
+    n = u32.unpack_from(buf, pos)[0]
+    pos += 4
+    if not n:
+        return (), pos
+    pos += (pos - 4) & 4
+    return struct.unpack_from(f"{order}{n}d", buf, pos), pos + 8 * n
+
+
+def _a4(pos: int) -> int:
+    return pos + (-pos & 3)
+
+
+def reference_fields(buf: bytes) -> ReferenceFields:
+    """Stamp and first point's time of a serialized ``JointTrajectory``.
+
+    One flat function (no helper calls): it runs once per tick in three processes, mostly
+    with cold caches, where each Python call costs far more than in a loop.
+
+    Raises
+    ------
+    ValueError
+        If ``buf`` is not plain CDR, holds no point, or ends early.
+    """
+    order = _ORDER.get(bytes(buf[:2]))
+    if order is None:
+        _order(buf, "JointTrajectory")  # raises, naming what it found
+    u32 = _U32[order].unpack_from
+    time_ = _TIME[order].unpack_from
+    try:
+        sec, nsec = time_(buf, 4)
+        pos = 16 + u32(buf, 12)[0]  # past header.frame_id
+        pos += -pos & 3
+        n_names = u32(buf, pos)[0]
+        pos += 4
+        for _ in range(n_names):
+            pos += -pos & 3
+            pos += 4 + u32(buf, pos)[0]
+        pos += -pos & 3
+        if u32(buf, pos)[0] < 1:
+            raise ValueError("JointTrajectory: no points (the reference is its first point)")
+        pos += 4
+        for _ in range(4):  # positions, velocities, accelerations, effort: sequence<float64>
+            pos += -pos & 3
+            n = u32(buf, pos)[0]
+            pos += 4
+            if n:
+                pos += (pos - 4) & 4  # 8-byte alignment from the origin at offset 4
+                pos += 8 * n
+        pos += -pos & 3
+        t_sec, t_nsec = time_(buf, pos)  # time_from_start
+    except struct.error as exc:
+        raise ValueError(f"JointTrajectory: {len(buf)} bytes end early ({exc})") from None
+    return ReferenceFields(sec, nsec, t_sec + t_nsec * 1e-9)
+
+
+def joint_state_fields(buf: bytes) -> JointStateFields:
+    """Stamp, names, positions, velocities and efforts of a serialized ``JointState``.
+
+    Raises
+    ------
+    ValueError
+        If ``buf`` is not plain CDR or ends early.
+    """
+    try:
+        order = _order(buf, "JointState")
+        u32 = _U32[order]
+        sec, nsec = _TIME[order].unpack_from(buf, 4)
+        pos = 12 + u32.unpack_from(buf, 12)[0] + 4  # header.frame_id
+        pos = _a4(pos)
+        n_names = u32.unpack_from(buf, pos)[0]
+        pos += 4
+        names = []
+        for _ in range(n_names):
+            pos = _a4(pos)
+            n = u32.unpack_from(buf, pos)[0]
+            names.append(bytes(buf[pos + 4:pos + 3 + n]).decode("utf-8"))
+            pos += 4 + n
+        position, pos = _doubles(order, u32, buf, _a4(pos))
+        velocity, pos = _doubles(order, u32, buf, _a4(pos))
+        effort, pos = _doubles(order, u32, buf, _a4(pos))
+    except struct.error as exc:
+        raise ValueError(f"JointState: {len(buf)} bytes end early ({exc})") from None
+    if pos > len(buf):
+        raise ValueError(f"JointState: {len(buf)} bytes end early (need {pos})")
+    return JointStateFields(sec, nsec, names, position, velocity, effort)

@@ -1,0 +1,103 @@
+"""orthosis_ros.cdr_fields reads stamps, times, names and arrays from CDR bytes.
+
+References: the messages themselves, serialized by rclpy (rmw_fastrtps_cpp, little endian) and
+by the independent ``rosbags`` serializer in both byte orders. Field lengths are varied so every
+alignment case occurs: odd and even string lengths (UTF-8 included), empty arrays before and
+after double arrays, no frame_id.
+"""
+
+import itertools
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+from rclpy.serialization import serialize_message  # noqa: E402
+from rosbags.typesys import get_typestore, Stores  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+
+from orthosis_ros.bag import serialize_cdr  # noqa: E402
+from orthosis_ros.cdr_fields import joint_state_fields, reference_fields  # noqa: E402
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+RNG = np.random.default_rng(7)
+FRAMES = ['', 'w', 'base', 'pelvis_é']  # 0, 1, 4 and 9 bytes: every remainder mod 4 but 2
+NAMES = [[], ['right_knee'], ['a', 'bb', 'ccc'], ['hip_é', 'knee', 'ankle', 'mtp', 'toe5']]
+
+
+def _trajectories():
+    for frame, names, n_fields, sec in itertools.product(FRAMES, NAMES, range(5), (0, 7)):
+        n = len(names) or 1
+        m = JointTrajectory()
+        m.header.stamp.sec, m.header.stamp.nanosec = 1_700_000_000 + sec, 123_456_789 + sec
+        m.header.frame_id = frame
+        m.joint_names = names
+        p = JointTrajectoryPoint()
+        # the first n_fields of positions/velocities/accelerations/effort filled, the rest empty
+        for field in ('positions', 'velocities', 'accelerations', 'effort')[:n_fields]:
+            setattr(p, field, RNG.normal(size=n).tolist())
+        p.time_from_start.sec, p.time_from_start.nanosec = sec, 40_000_000 * (sec + 1)
+        m.points = [p, JointTrajectoryPoint()]  # a second point is ignored
+        yield m
+
+
+def _joint_states():
+    for frame, names, empty in itertools.product(FRAMES, NAMES, range(8)):
+        m = JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = 1_700_000_123, 999_999_999
+        m.header.frame_id = frame
+        m.name = names
+        for bit, field in enumerate(('position', 'velocity', 'effort')):
+            if not empty & (1 << bit):
+                setattr(m, field, RNG.normal(size=len(names)).tolist())
+        yield m
+
+
+def _rosbags_bytes(msg, typename, little_endian):
+    # exact bytes: rclpy's may carry trailing padding the strict rosbags reader refuses
+    rb = TYPESTORE.deserialize_cdr(serialize_cdr(msg), typename)
+    return bytes(TYPESTORE.serialize_cdr(rb, typename, little_endian=little_endian))
+
+
+@pytest.mark.parametrize('serializer', ['rclpy', 'rosbags_le', 'rosbags_be'])
+def test_reference_fields_equal_the_message(serializer):
+    for m in _trajectories():
+        if serializer == 'rclpy':
+            buf = serialize_message(m)
+        else:
+            buf = _rosbags_bytes(m, 'trajectory_msgs/msg/JointTrajectory',
+                                 serializer == 'rosbags_le')
+        f = reference_fields(buf)
+        t = m.points[0].time_from_start
+        assert (f.stamp_sec, f.stamp_nanosec) == (m.header.stamp.sec, m.header.stamp.nanosec)
+        assert f.t_cycle_s == t.sec + t.nanosec * 1e-9  # the same arithmetic as msg_conv
+
+
+@pytest.mark.parametrize('serializer', ['rclpy', 'rosbags_le', 'rosbags_be'])
+def test_joint_state_fields_equal_the_message(serializer):
+    for m in _joint_states():
+        if serializer == 'rclpy':
+            buf = serialize_message(m)
+        else:
+            buf = _rosbags_bytes(m, 'sensor_msgs/msg/JointState', serializer == 'rosbags_le')
+        f = joint_state_fields(buf)
+        assert (f.stamp_sec, f.stamp_nanosec) == (m.header.stamp.sec, m.header.stamp.nanosec)
+        assert f.name == list(m.name)
+        for field in ('position', 'velocity', 'effort'):
+            assert list(getattr(f, field)) == list(getattr(m, field)), field  # bit-exact
+
+
+def test_bad_bytes_are_refused_with_the_reason():
+    m = next(_trajectories())
+    buf = bytes(serialize_message(m))
+    with pytest.raises(ValueError, match='not plain CDR'):
+        reference_fields(b'\x00\x07' + buf[2:])  # an XCDR2 representation id
+    with pytest.raises(ValueError, match='end early'):
+        reference_fields(buf[:30])
+    no_points = JointTrajectory(joint_names=['a'])
+    with pytest.raises(ValueError, match='no points'):
+        reference_fields(serialize_message(no_points))
+    js = bytes(serialize_message(JointState(name=['a', 'b'], position=[1.0, 2.0])))
+    with pytest.raises(ValueError, match='end early'):
+        joint_state_fields(js[:-9])
