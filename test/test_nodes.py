@@ -32,6 +32,7 @@ rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue  # noqa
 from rcl_interfaces.srv import SetParameters  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
@@ -50,7 +51,7 @@ from orthosis_ros.testing_domains import lease_domain  # noqa: E402
 
 PARAMS = "config/controller.yaml"
 _NODE_NAMES = {"test_probe", "dynamics", "gait_phase", "safety_monitor", "sim_driver",
-               "orthosis_optimize", "bringup_recorder"}
+               "safety_monitor_inputs", "orthosis_optimize", "bringup_recorder"}
 
 
 def _foreign_nodes(node):
@@ -549,16 +550,16 @@ def test_driver_steps_a_tick_whose_command_overtook_its_reference(ros):
         drv._advance = lambda t, stamp: stepped.append((round(t * 100), stamp.nanosec))
         gait = load_gait("config/gait_reduced.yaml")
 
-        def ref(k):
+        def ref(k):  # serialized, as its raw subscription delivers it
             g = evaluate_gait(gait, k / 100.0)
             m = reference_msg(JOINTS, k / 100.0, g.q[0], g.qd[0], g.qdd[0])
             m.header.stamp.nanosec = 1000 + k
-            return m
+            return serialize_message(m)
 
         def cmd(k):
             m = joint_state(KNEE_NAMES, [0.5, 0.5], [0.0, 0.0], [1.0, 1.0])
             m.header.stamp.nanosec = 1000 + k
-            return m
+            return serialize_message(m)
         drv._on_reference(ref(0))
         drv._on_command(cmd(0))  # the usual order
         drv._on_command(cmd(1))  # overtook reference 1

@@ -15,7 +15,7 @@ from rclpy.executors import ExternalShutdownException
 
 __all__ = ["ParamSpec", "declare_all", "config_path", "run_node", "connection_counts",
            "add_connections_service", "EXECUTORS", "EXECUTOR_ENV", "executor_kind",
-           "node_executor", "freeze_startup_heap"]
+           "node_executor", "freeze_startup_heap", "PolledInputs"]
 
 #: executor choices of a node's own process: rclpy's experimental EventsExecutor or the
 #: SingleThreadedExecutor
@@ -100,9 +100,56 @@ def connection_counts(node) -> dict[str, dict[str, int]]:
     out: dict[str, dict[str, int]] = {"pub": {}, "sub": {}}
     for pub in node.publishers:
         out["pub"][pub.topic_name] = pub.get_subscription_count()
-    for sub in node.subscriptions:
+    polled = getattr(node, "polled_inputs", None)  # its inputs read on demand count as its own
+    for sub in list(node.subscriptions) + (polled.subscriptions if polled is not None else []):
         out["sub"][sub.topic_name] = sub.get_publisher_count()
     return out
+
+
+class PolledInputs:
+    """Subscriptions a node reads on demand (take), never woken for by its executor.
+
+    Every subscription in an executor costs its process a wake-up and a callback per message:
+    0.12-0.18 ms of CPU here for a no-op callback at 1 kHz (EventsExecutor; 0.36-0.45 ms on the
+    SingleThreadedExecutor), against 0.03 ms for DDS to receive the message into the reader's
+    queue. An input that only matters when another one is evaluated (the safety monitor reads
+    the phase and the command when a joint state comes) is cheaper taken from its queue then.
+    The subscriptions live on a companion node ``<owner>_inputs`` (same namespace, never added
+    to an executor): rclpy has no subscription outside every executor of its node.
+    ``take_all`` drains a queue, oldest first; a queue holds its subscription's ``depth``
+    newest messages (KEEP_LAST), so between two reads at most that many are kept.
+    """
+
+    def __init__(self, owner) -> None:
+        self.node = rclpy.create_node(f"{owner.get_name()}_inputs",
+                                      namespace=owner.get_namespace(), context=owner.context,
+                                      start_parameter_services=False)
+        self.subscriptions = []
+
+    def add(self, msg_type, topic: str, depth: int = 10, raw: bool = False):
+        """A subscription whose messages :meth:`take_all` returns (CDR bytes if ``raw``)."""
+        sub = self.node.create_subscription(msg_type, topic, _never_called, depth, raw=raw)
+        self.subscriptions.append(sub)
+        return sub
+
+    @staticmethod
+    def take_all(sub) -> list:
+        """Every message waiting in ``sub``'s queue, oldest first (the executor's own take;
+        serialized bytes for a raw subscription)."""
+        out = []
+        with sub.handle:
+            while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                out.append(taken[0])
+        return out
+
+    def destroy(self) -> None:
+        self.node.destroy_node()
+        self.subscriptions = []
+
+
+def _never_called(_msg) -> None:
+    raise AssertionError("a polled subscription's callback ran: its node was added to an "
+                         "executor")
 
 
 def add_connections_service(node):

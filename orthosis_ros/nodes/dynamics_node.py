@@ -18,6 +18,7 @@ import math
 import time
 
 import yaml
+from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -28,8 +29,9 @@ from ..controller import AssistController, ControllerConfig
 from ..core import fourbar as fb
 from ..core.body import load_body
 from ..core.gait import load_gait
+from ..cdr_fields import reference_fields
 from ..msg_conv import (KNEE_NAMES, PINION_NAMES, array_of, float_array, joint_state,
-                        joint_state_arrays, reference_time_s, set_float_array, set_joint_state)
+                        joint_state_arrays, set_float_array, set_joint_state)
 from ..optimize import DESIGN_TOPIC
 from ._common import (ParamSpec, add_connections_service, config_path, declare_all,
                       run_node)
@@ -70,7 +72,11 @@ class DynamicsNode(Node):
         self.msg_cmd = joint_state(KNEE_NAMES, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
         self.msg_motor = joint_state(PINION_NAMES, None, [0.0, 0.0], [0.0, 0.0])
         self.msg_out = float_array([0.0] * len(OUTPUT_LABELS), OUTPUT_LABELS)
-        self.create_subscription(JointTrajectory, "gait/reference", self._on_reference, 10)
+        # raw: the callback reads the stamp and phase time from the CDR bytes
+        # (orthosis_ros.cdr_fields), not from a whole message object built per tick
+        self.create_subscription(JointTrajectory, "gait/reference", self._on_reference, 10,
+                                 raw=True)
+        self.stamp = Time()  # the reference's, copied into the outputs (reused)
         self.sub_js = None  # joint_states, only while the command uses the measured knees
         self._subscribe_measured()
         self.create_subscription(String, "safety/state", self._on_safety, 10)
@@ -156,16 +162,24 @@ class DynamicsNode(Node):
         except (ValueError, yaml.YAMLError) as exc:
             self.get_logger().error(f"{DESIGN_TOPIC} refused: {exc}")
 
-    def _on_reference(self, msg: JointTrajectory) -> None:
+    def _on_reference(self, data: bytes) -> None:
+        """``gait/reference``, serialized. ``compute_us`` times the controller's tick from the
+        decoded phase time to the command (decoding and publishing are the callback's rest)."""
+        try:
+            f = reference_fields(data)
+        except ValueError as exc:
+            self.get_logger().error(f"gait/reference refused: {exc}", throttle_duration_sec=1.0)
+            return
         t0 = time.perf_counter()
-        t_cycle = reference_time_s(msg)
+        t_cycle = f.t_cycle_s
         (q_r, q_l, qd_r, qd_l, ff_r, ff_l, tau_r, tau_l, pin_r, pin_l, spd_r, spd_l,
          pw_r, pw_l, el_r, el_l, _) = self.ctl.tick(t_cycle, self.knee_q, self.knee_qd)
         enabled = self.assist_enabled
         if not enabled:
             tau_r = tau_l = pin_r = pin_l = 0.0
         compute_us = (time.perf_counter() - t0) * 1e6
-        stamp = msg.header.stamp
+        stamp = self.stamp
+        stamp.sec, stamp.nanosec = f.stamp_sec, f.stamp_nanosec
         self.pub_cmd.publish(set_joint_state(self.msg_cmd, stamp, (q_r, q_l), (qd_r, qd_l),
                                              (tau_r, tau_l)))
         self.pub_motor.publish(set_joint_state(self.msg_motor, stamp, None, (spd_r, spd_l),

@@ -9,8 +9,13 @@ a driver or bag without them). Out: ``zmp`` (geometry_msgs/PointStamped, x on th
 (std_srvs/Trigger). The logic is :class:`orthosis_ros.safety.SafetyLogic`; evaluation on every
 joint state, and while the joint states are silent, on a timer.
 
-Staleness: each joint state evaluates the ages of the phase and the command (their
-subscriptions are created first, so their callbacks of the same executor pass have run). A
+Inputs: only ``joint_states`` wakes the node. The phase, command and current are taken from
+their subscriptions' queues when a joint state is evaluated (and by the watchdog timers), as
+if their callbacks had run just before (:class:`orthosis_ros.nodes._common.PolledInputs`, on a
+companion node ``safety_monitor_inputs``): each would otherwise cost the process a wake-up and
+a callback, ~0.1 ms of CPU, per message.
+
+Staleness: each joint state evaluates the ages of the phase and the command. A
 one-shot watchdog, pushed back by every joint state, fires when the joint states themselves
 are older than the limit; it only suspects, and a second one-shot timer confirms one executor
 pass later: rclpy's executor runs a node's ready timers before its ready subscriptions, so
@@ -38,10 +43,11 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..core.body import load_body
 from ..core.gait import load_gait
-from ..msg_conv import MOTOR_CURRENT_NAMES, array_of, joint_state_arrays, reference_time_s
+from ..cdr_fields import joint_state_fields, reference_fields
+from ..msg_conv import MOTOR_CURRENT_NAMES, array_of, joint_state_arrays
 from ..safety import MeasuredBalance, SafetyLevel, SafetyLimits, SafetyLogic, measured_balance
-from ._common import (ParamSpec, add_connections_service, config_path, declare_all,
-                      run_node)
+from ._common import (ParamSpec, PolledInputs, add_connections_service, config_path,
+                      declare_all, run_node)
 
 _DIAG_LEVEL = {SafetyLevel.OK: DiagnosticStatus.OK, SafetyLevel.WARN: DiagnosticStatus.WARN,
                SafetyLevel.STOP_ASSIST: DiagnosticStatus.ERROR,
@@ -76,6 +82,7 @@ class SafetyMonitor(LifecycleNode):
         self.add_post_set_parameters_callback(self._apply)
         self.active = False
         self.logic = None
+        self.polled_inputs, self.polled = None, []
         if self.p["autostart"]:
             self.trigger_configure()
             self.trigger_activate()
@@ -136,11 +143,18 @@ class SafetyMonitor(LifecycleNode):
         self.pub_dbm = self.create_lifecycle_publisher(Float64, "dynamic_balance_margin_m", 10)
         self.pub_state = self.create_lifecycle_publisher(String, "safety/state", 10)
         self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, "/diagnostics", 10)
-        # joint_states last: in an executor pass its callback runs after the other inputs'
+        # the phase, command and current are read when a joint state is evaluated: taken from
+        # their queues then, not each woken for (PolledInputs: ~0.1 ms of CPU a message saved)
+        self.polled_inputs = PolledInputs(self)
+        self.polled = [
+            # raw: read from the CDR bytes (orthosis_ros.cdr_fields)
+            (self.polled_inputs.add(JointTrajectory, "gait/reference", 10, raw=True),
+             self._on_reference),
+            (self.polled_inputs.add(JointState, "knee/command", 10, raw=True),
+             self._on_command),
+            (self.polled_inputs.add(Float64MultiArray, "motor/current", 10), self._on_current),
+        ]
         self.subs = [
-            self.create_subscription(JointTrajectory, "gait/reference", self._on_reference, 10),
-            self.create_subscription(JointState, "knee/command", self._on_command, 10),
-            self.create_subscription(Float64MultiArray, "motor/current", self._on_current, 10),
             self.create_subscription(JointState, "joint_states", self._on_joint_states, 10),
         ]
         self.srv = self.create_service(Trigger, "safety/reset", self._on_reset)
@@ -167,6 +181,7 @@ class SafetyMonitor(LifecycleNode):
     def on_cleanup(self, state: State) -> TransitionCallbackReturn:
         for s in self.subs:
             self.destroy_subscription(s)
+        self._destroy_polled()
         self.destroy_service(self.srv)
         self.destroy_timer(self.timer)
         self.destroy_timer(self.confirm_timer)
@@ -179,15 +194,41 @@ class SafetyMonitor(LifecycleNode):
         self.active = False
         return TransitionCallbackReturn.SUCCESS
 
+    def _destroy_polled(self) -> None:
+        if getattr(self, "polled_inputs", None) is not None:
+            self.polled_inputs.destroy()
+            self.polled_inputs, self.polled = None, []
+
+    def destroy_node(self):
+        self._destroy_polled()
+        return super().destroy_node()
+
     # inputs --------------------------------------------------------------------------------
-    def _on_reference(self, msg: JointTrajectory) -> None:
-        self.t_cycle = reference_time_s(msg)
+    def _take_polled(self) -> None:
+        """Take the phase, commands and currents that arrived since the last evaluation, in
+        order: as if their callbacks had run before this evaluation."""
+        for sub, handle in self.polled:
+            for msg in PolledInputs.take_all(sub):
+                handle(msg)
+
+    def _on_reference(self, data: bytes) -> None:
+        """``gait/reference``, serialized; a malformed one counts as none (it goes stale)."""
+        try:
+            self.t_cycle = reference_fields(data).t_cycle_s
+        except ValueError as exc:
+            self.get_logger().error(f"gait/reference refused: {exc}", throttle_duration_sec=1.0)
+            return
         self.last["phase"] = time.monotonic()
         self.n_phase += 1
         self.js_at_phase = self.n_js
 
-    def _on_command(self, msg: JointState) -> None:
-        self.torque = joint_state_arrays(msg)[2]
+    def _on_command(self, data: bytes) -> None:
+        """``knee/command``, serialized; a malformed one counts as none (it goes stale)."""
+        try:
+            self.torque = joint_state_arrays(joint_state_fields(data))[2]
+        except ValueError as exc:
+            self.get_logger().error(f"knee/command refused: {exc}", throttle_duration_sec=1.0)
+            return
         self.last["command"] = time.monotonic()
         self.phase_at_command = self.n_phase
 
@@ -205,6 +246,7 @@ class SafetyMonitor(LifecycleNode):
     def _on_joint_states(self, msg: JointState) -> None:
         if not self.active:
             return
+        self._take_polled()
         self.last["joint_states"] = time.monotonic()
         self.n_js += 1
         self.timer.reset()
@@ -237,10 +279,14 @@ class SafetyMonitor(LifecycleNode):
 
     def _on_timer(self) -> None:
         """The joint states' watchdog: suspect, and confirm one executor pass later."""
+        if self.active:
+            self._take_polled()
         if self.active and self._stale()[0] and self.confirm_timer.is_canceled():
             self.confirm_timer.reset()
 
     def _confirm_stale(self) -> None:
+        if self.active:
+            self._take_polled()
         stale, age_s = self._stale() if self.active else ((), 0.0)
         if "joint_states" not in stale:  # the joint states came (they evaluate the rest)
             self.confirm_timer.cancel()

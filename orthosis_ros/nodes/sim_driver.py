@@ -31,6 +31,7 @@ import time
 
 import numpy as np
 import yaml
+from builtin_interfaces.msg import Time
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -41,8 +42,9 @@ from ..controller import _pinion_columns, reference_table
 from ..core import fourbar as fb
 from ..core.body import load_body
 from ..core.gait import load_gait
+from ..cdr_fields import joint_state_fields, reference_fields
 from ..msg_conv import (DRIVER_STATE_NAMES, float_array, joint_state, joint_state_arrays,
-                        reference_time_s, set_float_array)
+                        set_float_array)
 from ..optimize import DESIGN_TOPIC
 from ..plant import KneePlant, MotorConfig
 from ._common import (ParamSpec, add_connections_service, config_path, declare_all,
@@ -118,8 +120,12 @@ class SimDriver(LifecycleNode):
         self.pub_js = self.create_lifecycle_publisher(JointState, "joint_states", 10)
         self.pub_status = self.create_lifecycle_publisher(Float64MultiArray, "driver/status", 10)
         self.subs = [
-            self.create_subscription(JointState, "knee/command", self._on_command, 10),
-            self.create_subscription(JointTrajectory, "gait/reference", self._on_reference, 10),
+            # raw: the callbacks read the stamp, time and efforts from the CDR bytes
+            # (orthosis_ros.cdr_fields), not from a whole message object built per tick
+            self.create_subscription(JointState, "knee/command", self._on_command, 10,
+                                     raw=True),
+            self.create_subscription(JointTrajectory, "gait/reference", self._on_reference, 10,
+                                     raw=True),
             self.create_subscription(String, "safety/state", self._on_safety, 10),
             # transient local: a design published before this node started is still delivered
             self.create_subscription(
@@ -153,13 +159,14 @@ class SimDriver(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     # callbacks -----------------------------------------------------------------------------
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, data: bytes) -> None:
+        """``knee/command``, serialized."""
         try:
-            _, _, effort = joint_state_arrays(msg)
+            f = joint_state_fields(data)
+            _, _, effort = joint_state_arrays(f)
         except ValueError:
             return
-        stamp = msg.header.stamp
-        s_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        s_ns = f.stamp_sec * 1_000_000_000 + f.stamp_nanosec
         if self.pending is not None and self.active and self.plant is not None \
                 and s_ns > self.pending[2]:
             # the command of a later tick overtook its reference: the pending tick got none
@@ -198,18 +205,24 @@ class SimDriver(LifecycleNode):
     def _on_safety(self, msg: String) -> None:
         self.de_energised = msg.data.split(":")[0] == "DE_ENERGISE"
 
-    def _on_reference(self, msg: JointTrajectory) -> None:
+    def _on_reference(self, data: bytes) -> None:
+        """``gait/reference``, serialized."""
         if not self.active or self.plant is None:
+            return
+        try:
+            f = reference_fields(data)
+        except ValueError as exc:
+            self.get_logger().error(f"gait/reference refused: {exc}", throttle_duration_sec=1.0)
             return
         if self.pending is not None:  # the previous tick got no command: step it now
             self._advance(*self.pending[:2])
             self.pending = None
-        stamp = msg.header.stamp
-        s_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        stamp = Time(sec=f.stamp_sec, nanosec=f.stamp_nanosec)
+        s_ns = f.stamp_sec * 1_000_000_000 + f.stamp_nanosec
         if s_ns == self.cmd_stamp_ns:  # its command came first (another writer, another path)
-            self._advance(reference_time_s(msg), stamp)
+            self._advance(f.t_cycle_s, stamp)
         else:
-            self.pending = (reference_time_s(msg), stamp, s_ns)
+            self.pending = (f.t_cycle_s, stamp, s_ns)
 
     def _advance(self, t_cycle: float, stamp) -> None:
         p = self.p
