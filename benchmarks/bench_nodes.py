@@ -6,8 +6,9 @@ At 100 Hz, 500 Hz and 1 kHz, in both bring-up modes (``single``: every node in o
 SingleThreadedExecutor, as ``orthosis bringup --mode single``; ``multi``: one process per node),
 the four nodes run against the simulated driver and this measures
 
-- the dynamics node's compute per tick (``compute_us`` it publishes: phase time parse and the
-  controller's tick) and its whole ``gait/reference`` callback with the three publishes;
+- the dynamics node's compute per tick (``compute_us`` it publishes: the controller's tick from
+  the decoded phase time to the command) and its whole ``gait/reference`` callback (decoding
+  the reference from its CDR bytes, the tick, the three publishes);
 - the latency from the phase publish (``gait/reference`` header stamp, taken just before
   ``publish``) to the driver's ``knee/command`` callback, whose message carries the same stamp;
 - missed periods: timer slots without a publish (rcl timers skip a slot when a tick runs more
@@ -51,32 +52,53 @@ N_JOINTS = 8
 # ---------------------------------------------------------------------------------------------
 # probed nodes (record timestamps, otherwise the pipeline's own classes)
 
+class Rows:
+    """Rows of numbers kept in preallocated numpy chunks: recording allocates no Python objects
+    the garbage collector tracks (a list of tuples would grow the heap it scans every tick)."""
+
+    CHUNK = 1 << 16
+
+    def __init__(self, width: int, dtype=np.int64):
+        self.width, self.dtype = width, dtype
+        self.done: list[np.ndarray] = []
+        self.buf = np.empty((self.CHUNK, width), dtype)
+        self.n = 0
+
+    def add(self, *values) -> None:
+        if self.n == self.CHUNK:
+            self.done.append(self.buf)
+            self.buf, self.n = np.empty((self.CHUNK, self.width), self.dtype), 0
+        self.buf[self.n] = values
+        self.n += 1
+
+    def array(self) -> np.ndarray:
+        return np.concatenate(self.done + [self.buf[:self.n]])
+
 def probed_driver_class():
-    from orthosis_ros.msg_conv import reference_time_s
+    from orthosis_ros.cdr_fields import reference_fields
     from orthosis_ros.nodes.sim_driver import SimDriver
 
     class ProbedDriver(SimDriver):
         def __init__(self, **kw):
-            self.cmd_rx = []  # (stamp ns, receive ns)
-            self.ref_rx = []  # (stamp ns, t_cycle s)
+            self.cmd_rx = Rows(2)  # (stamp ns, receive ns)
+            self.ref_rx = Rows(2)  # (stamp ns, t_cycle ns)
             super().__init__(**kw)
 
-        def _on_command(self, msg):
+        def _on_command(self, data):  # serialized (raw subscription), as the driver's
             now = time.time_ns()
-            st = msg.header.stamp
-            self.cmd_rx.append((st.sec * 1_000_000_000 + st.nanosec, now))
-            super()._on_command(msg)
+            super()._on_command(data)
+            self.cmd_rx.add(self.cmd_stamp_ns, now)  # the stamp the driver read
 
-        def _on_reference(self, msg):
-            st = msg.header.stamp
-            self.ref_rx.append((st.sec * 1_000_000_000 + st.nanosec, reference_time_s(msg)))
-            super()._on_reference(msg)
+        def _on_reference(self, data):
+            f = reference_fields(data)
+            self.ref_rx.add(f.stamp_sec * 1_000_000_000 + f.stamp_nanosec,
+                            round(f.t_cycle_s * 1e9))
+            super()._on_reference(data)
 
         def results(self):
-            ref = np.array(self.ref_rx, dtype=object).reshape(-1, 2)
-            return {"cmd_rx": np.array(self.cmd_rx, dtype=np.int64).reshape(-1, 2),
-                    "ref_stamp": ref[:, 0].astype(np.int64),
-                    "ref_t_cycle": ref[:, 1].astype(float)}
+            ref = self.ref_rx.array()
+            return {"cmd_rx": self.cmd_rx.array(), "ref_stamp": ref[:, 0],
+                    "ref_t_cycle": ref[:, 1] / 1e9}
 
     return ProbedDriver
 
@@ -86,16 +108,16 @@ def probed_dynamics_class():
 
     class ProbedDynamics(DynamicsNode):
         def __init__(self, **kw):
-            self.ticks = []  # (compute us, callback us)
+            self.ticks = Rows(2, float)  # (compute us, callback us)
             super().__init__(**kw)
 
         def _on_reference(self, msg):
             t0 = time.perf_counter()
             super()._on_reference(msg)
-            self.ticks.append((self.msg_out.data[11], (time.perf_counter() - t0) * 1e6))
+            self.ticks.add(self.msg_out.data[11], (time.perf_counter() - t0) * 1e6)
 
         def results(self):
-            return {"ticks": np.array(self.ticks, dtype=float).reshape(-1, 2)}
+            return {"ticks": self.ticks.array()}
 
     return ProbedDynamics
 
@@ -114,17 +136,17 @@ def floor_classes(rate_hz: float):
             pt = JointTrajectoryPoint()
             pt.positions = pt.velocities = pt.accelerations = [0.1] * N_JOINTS
             self.msg.points = [pt]
-            self.stamps = []
+            self.stamps = Rows(1)
             self.create_timer(1.0 / rate_hz, self._tick)
 
         def _tick(self):
             now = self.get_clock().now()
             self.msg.header.stamp = now.to_msg()
             self.pub.publish(self.msg)
-            self.stamps.append(now.nanoseconds)
+            self.stamps.add(now.nanoseconds)
 
         def results(self):
-            return {"pub": np.array(self.stamps, dtype=np.int64)}
+            return {"pub": self.stamps.array()[:, 0]}
 
     class FloorRelay(Node):
         def __init__(self, **kw):
@@ -145,16 +167,16 @@ def floor_classes(rate_hz: float):
     class FloorSink(Node):
         def __init__(self, **kw):
             super().__init__("floor_sink", **kw)
-            self.rx = []
+            self.rx = Rows(2)
             self.create_subscription(JointState, "floor/command", self._on_cmd, 10)
 
         def _on_cmd(self, msg):
             now = time.time_ns()
             st = msg.header.stamp
-            self.rx.append((st.sec * 1_000_000_000 + st.nanosec, now))
+            self.rx.add(st.sec * 1_000_000_000 + st.nanosec, now)
 
         def results(self):
-            return {"cmd_rx": np.array(self.rx, dtype=np.int64).reshape(-1, 2)}
+            return {"cmd_rx": self.rx.array()}
 
     return FloorSource, FloorRelay, FloorSink
 
@@ -182,8 +204,9 @@ def child_main(name: str, out: str, rate_hz: float, ros_args: list[str]) -> None
             node = {"floor_source": src, "floor_relay": relay, "floor_sink": sink}[name]()
         # the nodes' own process loop (orthosis_ros.nodes._common.run_node): executor from
         # $ORTHOSIS_EXECUTOR, set by --node-executor, for the floor's processes too
-        from orthosis_ros.nodes._common import node_executor
+        from orthosis_ros.nodes._common import freeze_startup_heap, node_executor
         executor = node_executor(node)
+        freeze_startup_heap()
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -207,25 +230,49 @@ def _param_args(params: dict) -> list[str]:
     return args
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of ``pid`` so far (Linux /proc), NaN when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 class Children:
     def __init__(self):
         self.procs: list[subprocess.Popen] = []
+        self.names: list[str] = []
         self.tmp = tempfile.mkdtemp(prefix="bench_nodes_")
+        self.cpu_mark: dict[str, tuple[float, float]] = {}
 
-    def start(self, cmd: list[str]) -> None:
+    def start(self, cmd: list[str], name: str) -> None:
         self.procs.append(subprocess.Popen(cmd, cwd=REPO, start_new_session=True,
                                            stdout=subprocess.DEVNULL))
+        self.names.append(name)
+
+    def mark_cpu(self) -> None:
+        """Note each process's CPU time now (the start of the measured window)."""
+        now = time.monotonic()
+        self.cpu_mark = {n: (now, _cpu_s(p.pid)) for n, p in zip(self.names, self.procs)}
+
+    def cpu_share(self) -> dict[str, float]:
+        """Each process's CPU use since :meth:`mark_cpu`, as a share of one core."""
+        now = time.monotonic()
+        return {n: (_cpu_s(p.pid) - self.cpu_mark[n][1]) / (now - self.cpu_mark[n][0])
+                for n, p in zip(self.names, self.procs) if n in self.cpu_mark}
 
     def probe(self, name: str, rate_hz: float, params: dict | None = None) -> str:
         out = os.path.join(self.tmp, f"{name}.npz")
         cmd = [sys.executable, __file__, "--child", name, "--out", out, "--rate", str(rate_hz),
                "--ros-args", "--params-file", PARAMS, *_param_args(params or {})]
-        self.start(cmd)
+        self.start(cmd, name)
         return out
 
     def module(self, module: str, params: dict) -> None:
         self.start([sys.executable, "-m", module, "--ros-args", "--params-file", PARAMS,
-                    *_param_args(params)])
+                    *_param_args(params)], module.rsplit(".", 1)[1])
 
     def stop(self) -> None:
         for p in self.procs:
@@ -251,6 +298,18 @@ def _spin_for(executor, seconds: float) -> None:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         executor.spin_once(timeout_sec=0.01)
+
+
+def _spin_measured(executor, kids: "Children", warmup_s: float, seconds: float
+                   ) -> dict[str, float]:
+    """Spin through the warm-up, then ``seconds``; CPU shares (of one core) over the latter."""
+    _spin_for(executor, warmup_s)
+    kids.mark_cpu()
+    t0, c0 = time.monotonic(), time.process_time()
+    _spin_for(executor, seconds)
+    cpu = kids.cpu_share()
+    cpu["this process"] = (time.process_time() - c0) / (time.monotonic() - t0)
+    return cpu
 
 
 def _wait(executor, pred, timeout_s: float) -> bool:
@@ -309,8 +368,10 @@ def run_pipeline(mode: str, rate_hz: float, seconds: float, executor_kind: str =
                          and control.count_publishers("knee/command") >= 1
                          and control.count_publishers("joint_states") >= 1, 30.0):
                 raise RuntimeError("the pipeline's nodes did not come up")
+        from orthosis_ros.nodes._common import freeze_startup_heap
+        freeze_startup_heap()  # as orthosis bringup does before the gait starts
         _start_gait(control, executor)
-        _spin_for(executor, WARMUP_S + seconds)
+        cpu = _spin_measured(executor, kids, WARMUP_S, seconds)
         if mode == "single":
             drv, dyn = nodes[1].results(), nodes[2].results()
     finally:
@@ -321,7 +382,7 @@ def run_pipeline(mode: str, rate_hz: float, seconds: float, executor_kind: str =
         rclpy.try_shutdown()
     if mode == "multi":
         drv, dyn = _load(out_drv), _load(out_dyn)
-    return pipeline_figures(drv, dyn, rate_hz, seconds)
+    return dict(pipeline_figures(drv, dyn, rate_hz, seconds), cpu=cpu)
 
 
 def run_floor(mode: str, rate_hz: float, seconds: float, executor_kind: str = "single"
@@ -336,7 +397,9 @@ def run_floor(mode: str, rate_hz: float, seconds: float, executor_kind: str = "s
             nodes = [cls() for cls in floor_classes(rate_hz)]
             for n in nodes:
                 executor.add_node(n)
-            _spin_for(executor, WARMUP_S + seconds)
+            from orthosis_ros.nodes._common import freeze_startup_heap
+            freeze_startup_heap()  # as the pipeline's
+            cpu = _spin_measured(executor, kids, WARMUP_S, seconds)
             src, sink = nodes[0].results(), nodes[2].results()
         else:
             out_sink = kids.probe("floor_sink", rate_hz)
@@ -347,7 +410,8 @@ def run_floor(mode: str, rate_hz: float, seconds: float, executor_kind: str = "s
                   and control.count_subscribers("floor/reference") >= 1, 30.0)
             out_src = kids.probe("floor_source", rate_hz)
             _wait(executor, lambda: control.count_publishers("floor/reference") >= 1, 30.0)
-            _spin_for(executor, 1.0 + WARMUP_S + seconds)  # + the source's start-up
+            # + the source's start-up
+            cpu = _spin_measured(executor, kids, 1.0 + WARMUP_S, seconds)
     finally:
         kids.stop()
         for n in nodes:
@@ -356,7 +420,7 @@ def run_floor(mode: str, rate_hz: float, seconds: float, executor_kind: str = "s
         rclpy.try_shutdown()
     if mode == "multi":
         src, sink = _load(out_src), _load(out_sink)
-    return floor_figures(src, sink, rate_hz, seconds)
+    return dict(floor_figures(src, sink, rate_hz, seconds), cpu=cpu)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -420,6 +484,10 @@ def _ratio(a: float, b: float) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="measured seconds per config")
+    ap.add_argument("--rates", type=float, nargs="+", default=list(RATES_HZ),
+                    help="control rates (Hz) to measure; default %(default)s")
+    ap.add_argument("--modes", nargs="+", choices=("single", "multi"),
+                    default=["single", "multi"], help="bring-up modes to measure")
     ap.add_argument("--child")
     ap.add_argument("--out")
     ap.add_argument("--rate", type=float, default=100.0)
@@ -447,8 +515,9 @@ def main(argv: list[str] | None = None) -> int:
           f"after {WARMUP_S:g} s warm-up; executor {args.executor}, multi-mode processes "
           f"(pipeline and floor) {os.environ[EXECUTOR_ENV]}")
     results = {}
-    for rate in RATES_HZ:
-        for mode in ("single", "multi"):
+    rates, modes = args.rates, args.modes
+    for rate in rates:
+        for mode in modes:
             for kind, fn in (("floor", run_floor), ("pipeline", run_pipeline)):
                 # leased like the node tests' domains (same lock files), so a test and this
                 # benchmark never share one
@@ -474,8 +543,8 @@ def main(argv: list[str] | None = None) -> int:
     print(hdr)
     print("-" * len(hdr))
     verdicts = []
-    for rate in RATES_HZ:
-        for mode in ("single", "multi"):
+    for rate in rates:
+        for mode in modes:
             p, load = results[(rate, mode, "pipeline")]
             f, _ = results[(rate, mode, "floor")]
             if p is None or f is None:
@@ -501,12 +570,13 @@ def main(argv: list[str] | None = None) -> int:
                 verdicts.append((f"{mode} 500 Hz missed periods < 0.1 %", mp < 0.1,
                                  f"{mp:.3f} % ({p['skipped']}/{p['slots']})"))
     print()
-    print("Dynamics node per tick (us): compute = phase parse + controller tick (the node's "
-          "compute_us); callback = the whole gait/reference callback with three publishes")
+    print("Dynamics node per tick (us): compute = controller tick from the decoded phase time "
+          "(the node's compute_us); callback = the whole gait/reference callback: decoding, "
+          "tick, three publishes")
     print(f"{'rate':>6} {'mode':6} | {'compute p50':>11} {'p99':>7} {'max':>7} | "
           f"{'callback p50':>12} {'p99':>7} | ticks")
-    for rate in RATES_HZ:
-        for mode in ("single", "multi"):
+    for rate in rates:
+        for mode in modes:
             p, _ = results[(rate, mode, "pipeline")]
             if p is None:
                 continue
@@ -516,6 +586,18 @@ def main(argv: list[str] | None = None) -> int:
                   f"{cb[0]:12.1f} {cb[1]:7.1f} | {p['compute_us'].size}")
             verdicts.insert(0, (f"{mode} {rate:g} Hz compute p99 < 100 us", c[1] < 100.0,
                                 f"{c[1]:.1f} us"))
+    print()
+    print("CPU per process over the measured window (share of one core; the machine has "
+          f"{os.cpu_count()}): pipeline | floor")
+    for rate in rates:
+        for mode in modes:
+            shares = []
+            for kind in ("pipeline", "floor"):
+                r, _ = results[(rate, mode, kind)]
+                cpu = r["cpu"] if r is not None else {}
+                shares.append(", ".join(f"{n} {v:.2f}" for n, v in cpu.items())
+                              + f" = {sum(cpu.values()):.2f}")
+            print(f"{rate:6g} {mode:6} | {shares[0]} | {shares[1]}")
     print()
     print("Targets")
     for name, ok, fig in verdicts:
