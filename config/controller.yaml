@@ -26,6 +26,7 @@ safety_monitor:
     knee_torque_limit_nm: 300.0
     knee_speed_limit_rad_s: 10.0
     motor_current_limit_a: 40.0
+    diagnostics_period_s: 1.0
     autostart: true
 sim_driver:
   ros__parameters:

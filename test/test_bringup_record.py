@@ -49,10 +49,12 @@ def test_bringup_records_every_topic(env, tmp_path, mode):
     published = set(RECORD_TOPICS) - {'/mechanism/design'}  # an input; nobody publishes it
     assert set(counts) == published
     if mode == 'single':  # same executor: nothing is lost between publisher and recorder
-        # /safety/state is sent when it changes (and on a 0.5 s heartbeat), not every tick
-        per_tick = published - {'/safety/state'}
+        # /safety/state is sent when it changes (and on a 0.5 s heartbeat), /diagnostics when
+        # it changes and every diagnostics_period_s (1 s), not every tick
+        per_tick = published - {'/safety/state', '/diagnostics'}
         assert all(counts[t] >= TICKS for t in per_tick), counts
         assert counts['/safety/state'] >= 2, counts  # the first state and a heartbeat
+        assert 1 <= counts['/diagnostics'] <= 3, counts  # the first evaluation, then 1 s on
     assert all(list(m.name) == ['right_knee', 'left_knee'] for m in commands)
 
 

@@ -35,7 +35,7 @@ from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray, String  # noqa: E402
+from std_msgs.msg import Float64, Float64MultiArray, String  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
@@ -315,6 +315,31 @@ def test_monitor_dbm_trip(ros):
     # on the first or second joint state after the margin was set (or one in flight during it)
     assert trip["joint_states_stamp"] in stamps[:n_set - n_before + 2]
     assert float(trip["dbm_m"]) < 0.4
+
+
+def test_monitor_diagnostics_on_change_and_each_period_not_every_evaluation(ros):
+    """50 evaluations at 50 Hz (1 s) in OK: the DBM is sent for each, /diagnostics once a
+    diagnostics_period_s (0.4 s here); a trip is sent at once, on its own evaluation."""
+    node, start = ros
+    dbm = []
+    node.create_subscription(Float64, "dynamic_balance_margin_m",
+                             lambda m: dbm.append(m.data), 1000)
+    f = _monitor_ready(node, start, diagnostics_period_s=0.4)
+    n_dbm, n_diag, t0 = len(dbm), len(f.diags), time.monotonic()
+    f.run(50)
+    spin_until(node, lambda: False, 0.1)
+    elapsed = time.monotonic() - t0
+    assert len(dbm) - n_dbm >= 45  # an evaluation per joint state (a few may be in flight)
+    # one per started 0.4 s period of the window, and at least one per whole period in it
+    n = len(f.diags) - n_diag
+    assert int(elapsed / 0.4) <= n <= int(elapsed / 0.4) + 1, (n, elapsed)
+    n_before = len(f.sent)
+    f.run(until=lambda: _first_trip(f, "DE_ENERGISE", n_diag), faulty=True,
+          torque=(400.0, 10.0))
+    trip = _first_trip(f, "DE_ENERGISE", n_diag)
+    assert trip is not None and "over_torque" in trip["reasons"]
+    faulty = [s for s, bad in f.sent[n_before:] if bad]
+    assert trip["joint_states_stamp"] in faulty[:2]  # not held back to the next period
 
 
 def test_gait_phase_start_stop_pause(ros):

@@ -5,7 +5,8 @@ driver sends them), ``gait/reference``, ``knee/command``, ``motor/current`` (the
 a driver or bag without them). Out: ``zmp`` (geometry_msgs/PointStamped, x on the floor),
 ``dynamic_balance_margin_m`` (std_msgs/Float64), ``safety/state`` (std_msgs/String
 ``LEVEL:reason,...``, LEVEL in OK/WARN/STOP_ASSIST/DE_ENERGISE; sent when it changes and every
-``state_heartbeat_s``) and ``/diagnostics`` (every evaluation). Service ``safety/reset``
+``state_heartbeat_s``) and ``/diagnostics`` (when the level or reasons change, and every
+``diagnostics_period_s``). Service ``safety/reset``
 (std_srvs/Trigger). The logic is :class:`orthosis_ros.safety.SafetyLogic`; evaluation on every
 joint state, and while the joint states are silent, on a timer.
 
@@ -68,6 +69,9 @@ SPECS = {
     "knee_angle_max_rad": ParamSpec(2.2, "knee angle range, high end", -3.2, 3.2, True),
     "state_heartbeat_s": ParamSpec(0.5, "safety/state is also sent this often unchanged",
                                    0.01, 10.0),
+    "diagnostics_period_s": ParamSpec(
+        1.0, "/diagnostics is sent when the level or reasons change, else this often "
+        "(diagnostic_updater's default period); 0 sends every evaluation", 0.0, 60.0),
     "autostart": ParamSpec(False, "configure and activate at start-up"),
     "body_file": ParamSpec("", "body YAML; empty: config/body.yaml"),
     "gait_file": ParamSpec("", "gait YAML; empty: config/gait_reduced.yaml"),
@@ -128,6 +132,7 @@ class SafetyMonitor(LifecycleNode):
         self.events: list[str] = []
         self.last_state = None
         self.last_state_time = 0.0
+        self.last_diag_state, self.last_diag_time = None, 0.0
         self.msg_state = String()
         # built once: each evaluation overwrites the stamp, level, message and values
         self.msg_diag = DiagnosticArray()
@@ -171,7 +176,7 @@ class SafetyMonitor(LifecycleNode):
         self.active = True
         self.last = {}  # each input's staleness is armed by its first message
         self.n_phase = self.n_js = self.js_at_phase = self.phase_at_command = 0
-        self.last_state = None
+        self.last_state = self.last_diag_state = None
         return super().on_activate(state)
 
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
@@ -312,6 +317,13 @@ class SafetyMonitor(LifecycleNode):
             self.msg_state.data = state
             self.pub_state.publish(self.msg_state)
             self.last_state, self.last_state_time = state, now
+        # /diagnostics on change and periodically, as diagnostic_updater does: a DiagnosticArray
+        # per evaluation was the monitor's largest publish at 1 kHz, and the DBM, ZMP and state
+        # are on their own topics every evaluation anyway
+        if state == self.last_diag_state \
+                and now - self.last_diag_time < self.p["diagnostics_period_s"]:
+            return
+        self.last_diag_state, self.last_diag_time = state, now
         self.msg_diag.header.stamp = self.get_clock().now().to_msg()
         st, kv = self.diag_status, self.diag_values
         st.level, st.message = _DIAG_LEVEL[level], level.name
