@@ -20,7 +20,8 @@ from __future__ import annotations
 import struct
 from typing import NamedTuple
 
-__all__ = ["ReferenceFields", "JointStateFields", "reference_fields", "joint_state_fields"]
+__all__ = ["ReferenceFields", "JointStateFields", "reference_fields", "joint_state_fields",
+           "JointStateWriter"]
 
 _ORDER = {b"\x00\x00": ">", b"\x00\x01": "<"}
 # per byte order: one uint32, (int32 sec, uint32 nanosec)
@@ -143,3 +144,66 @@ def joint_state_fields(buf: bytes) -> JointStateFields:
     if pos > len(buf):
         raise ValueError(f"JointState: {len(buf)} bytes end early (need {pos})")
     return JointStateFields(sec, nsec, names, position, velocity, effort)
+
+
+class JointStateWriter:
+    """Serialized ``sensor_msgs/JointState`` messages with fixed names, for ``publish(bytes)``.
+
+    The names, an empty ``frame_id`` and which arrays are filled are laid out once; a message
+    is then the stamp and the doubles packed into a copy of that layout (plain CDR, little
+    endian, exactly the bytes rmw_fastrtps_cpp would write, no trailing padding). rclpy's
+    ``Publisher.publish`` sends bytes as they are, so the per-tick message object and its
+    conversion to C are skipped.
+
+    Parameters
+    ----------
+    names
+        Joint names, one value per name in every filled array.
+    fields
+        Which of ``"position"``, ``"velocity"``, ``"effort"`` are filled; the others are sent
+        empty.
+    """
+
+    FIELDS = ("position", "velocity", "effort")
+
+    def __init__(self, names, fields=FIELDS) -> None:
+        unknown = set(fields) - set(self.FIELDS)
+        if unknown:
+            raise ValueError(f"JointStateWriter: unknown fields {sorted(unknown)}")
+        self.names, self.fields = list(names), tuple(f for f in self.FIELDS if f in fields)
+        n = len(self.names)
+        out = bytearray(b"\x00\x01\x00\x00") + bytes(8)  # encapsulation, stamp
+        out += struct.pack("<I", 1) + b"\x00"  # frame_id ""
+
+        def pad(k):
+            out.extend(bytes(-(len(out) - 4) % k))
+        pad(4)
+        out += struct.pack("<I", n)
+        for name in self.names:
+            pad(4)
+            raw = name.encode("utf-8") + b"\x00"
+            out += struct.pack("<I", len(raw)) + raw
+        self._offsets = {}
+        for field in self.FIELDS:
+            pad(4)
+            filled = field in self.fields and n > 0
+            out += struct.pack("<I", n if field in self.fields else 0)
+            if filled:
+                pad(8)
+                self._offsets[field] = len(out)
+                out += bytes(8 * n)
+        self._template = bytes(out)
+        self._doubles = struct.Struct(f"<{n}d")
+        self._stamp = struct.Struct("<iI")
+
+    def write(self, stamp_sec: int, stamp_nanosec: int, position=None, velocity=None,
+              effort=None) -> bytes:
+        """The message's bytes; each filled field takes ``len(names)`` floats."""
+        buf = bytearray(self._template)
+        self._stamp.pack_into(buf, 4, stamp_sec, stamp_nanosec)
+        for field, values in (("position", position), ("velocity", velocity),
+                              ("effort", effort)):
+            off = self._offsets.get(field)
+            if off is not None:
+                self._doubles.pack_into(buf, off, *values)
+        return bytes(buf)

@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 
 pytest.importorskip('rclpy')
-from rclpy.serialization import serialize_message  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from rosbags.typesys import get_typestore, Stores  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
 from orthosis_ros.bag import serialize_cdr  # noqa: E402
-from orthosis_ros.cdr_fields import joint_state_fields, reference_fields  # noqa: E402
+from orthosis_ros.cdr_fields import (JointStateWriter, joint_state_fields,  # noqa: E402
+                                     reference_fields)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 RNG = np.random.default_rng(7)
@@ -101,3 +102,25 @@ def test_bad_bytes_are_refused_with_the_reason():
     js = bytes(serialize_message(JointState(name=['a', 'b'], position=[1.0, 2.0])))
     with pytest.raises(ValueError, match='end early'):
         joint_state_fields(js[:-9])
+
+
+@pytest.mark.parametrize('fields', [('position', 'velocity', 'effort'), ('velocity', 'effort'),
+                                    ('effort',)])
+def test_joint_state_writer_bytes_are_the_serializers(fields):
+    """Byte-equal to the exact CDR of the same message (orthosis_ros.bag.serialize_cdr, itself
+    checked against rosbags), and read back by rclpy and the strict rosbags reader."""
+    for names in NAMES:
+        w = JointStateWriter(names, fields)
+        values = {f: RNG.normal(size=len(names)).tolist() for f in fields}
+        buf = w.write(1_700_000_000, 5, **values)
+        m = JointState(name=names, **values)
+        m.header.stamp.sec, m.header.stamp.nanosec = 1_700_000_000, 5
+        assert buf == serialize_cdr(m), (names, fields)
+        back = deserialize_message(buf, JointState)
+        assert list(back.name) == names
+        for f in ('position', 'velocity', 'effort'):
+            assert list(getattr(back, f)) == values.get(f, []), f
+        rb = TYPESTORE.deserialize_cdr(buf, 'sensor_msgs/msg/JointState')
+        assert list(rb.effort) == values.get('effort', [])
+    with pytest.raises(ValueError, match='unknown fields'):
+        JointStateWriter(['a'], ('torque',))
