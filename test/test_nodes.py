@@ -32,7 +32,7 @@ rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue  # noqa
 from rcl_interfaces.srv import SetParameters  # noqa: E402
-from rclpy.serialization import serialize_message  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray, String  # noqa: E402
@@ -640,7 +640,8 @@ def test_driver_takes_up_a_published_design(ros):
         drv._advance(k / 100.0, node.get_clock().now().to_msg())
         cap = min(drv.motor.torque_limit_nm,
                   drv.motor.current_limit_a * drv.motor.torque_constant_nm_per_a)
-        assert_allclose(stepped[-1].effort[:2], cap / np.abs(want[k]), rtol=1e-12)
+        effort = deserialize_message(stepped[-1], JointState).effort  # sent as CDR bytes
+        assert_allclose(effort[:2], cap / np.abs(want[k]), rtol=1e-12)
         pub_design.publish(String(data=_design_yaml(mounting_angle_deg=60.0)))  # no assembly
         end = time.monotonic() + 0.8
         while time.monotonic() < end:

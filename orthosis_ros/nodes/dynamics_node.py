@@ -18,7 +18,6 @@ import math
 import time
 
 import yaml
-from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -29,9 +28,9 @@ from ..controller import AssistController, ControllerConfig
 from ..core import fourbar as fb
 from ..core.body import load_body
 from ..core.gait import load_gait
-from ..cdr_fields import reference_fields
-from ..msg_conv import (KNEE_NAMES, PINION_NAMES, array_of, float_array, joint_state,
-                        joint_state_arrays, set_float_array, set_joint_state)
+from ..cdr_fields import JointStateWriter, reference_fields
+from ..msg_conv import (KNEE_NAMES, PINION_NAMES, array_of, float_array, joint_state_arrays,
+                        set_float_array)
 from ..optimize import DESIGN_TOPIC
 from ._common import (ParamSpec, add_connections_service, config_path, declare_all,
                       run_node)
@@ -68,15 +67,15 @@ class DynamicsNode(Node):
         self.pub_cmd = self.create_publisher(JointState, "knee/command", 10)
         self.pub_motor = self.create_publisher(JointState, "motor/command", 10)
         self.pub_out = self.create_publisher(Float64MultiArray, "dynamics/output", 10)
-        # reused every tick (publish serialises at once): names and layout are set here only
-        self.msg_cmd = joint_state(KNEE_NAMES, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
-        self.msg_motor = joint_state(PINION_NAMES, None, [0.0, 0.0], [0.0, 0.0])
+        # the two commands go out as CDR bytes laid out once (cdr_fields.JointStateWriter): no
+        # message object per tick; the output array is a reused message (its layout set here)
+        self.cmd_writer = JointStateWriter(KNEE_NAMES)
+        self.motor_writer = JointStateWriter(PINION_NAMES, ("velocity", "effort"))
         self.msg_out = float_array([0.0] * len(OUTPUT_LABELS), OUTPUT_LABELS)
         # raw: the callback reads the stamp and phase time from the CDR bytes
         # (orthosis_ros.cdr_fields), not from a whole message object built per tick
         self.create_subscription(JointTrajectory, "gait/reference", self._on_reference, 10,
                                  raw=True)
-        self.stamp = Time()  # the reference's, copied into the outputs (reused)
         self.sub_js = None  # joint_states, only while the command uses the measured knees
         self._subscribe_measured()
         self.create_subscription(String, "safety/state", self._on_safety, 10)
@@ -178,12 +177,11 @@ class DynamicsNode(Node):
         if not enabled:
             tau_r = tau_l = pin_r = pin_l = 0.0
         compute_us = (time.perf_counter() - t0) * 1e6
-        stamp = self.stamp
-        stamp.sec, stamp.nanosec = f.stamp_sec, f.stamp_nanosec
-        self.pub_cmd.publish(set_joint_state(self.msg_cmd, stamp, (q_r, q_l), (qd_r, qd_l),
-                                             (tau_r, tau_l)))
-        self.pub_motor.publish(set_joint_state(self.msg_motor, stamp, None, (spd_r, spd_l),
-                                               (pin_r, pin_l)))
+        sec, nsec = f.stamp_sec, f.stamp_nanosec  # the reference's stamp on both commands
+        self.pub_cmd.publish(self.cmd_writer.write(sec, nsec, (q_r, q_l), (qd_r, qd_l),
+                                                   (tau_r, tau_l)))
+        self.pub_motor.publish(self.motor_writer.write(sec, nsec, None, (spd_r, spd_l),
+                                                       (pin_r, pin_l)))
         self.pub_out.publish(set_float_array(self.msg_out, (
             t_cycle, ff_r, ff_l, tau_r, tau_l, pin_r, pin_l, pw_r, pw_l, el_r, el_l, compute_us,
             1.0 if enabled else 0.0)))

@@ -42,8 +42,8 @@ from ..controller import _pinion_columns, reference_table
 from ..core import fourbar as fb
 from ..core.body import load_body
 from ..core.gait import load_gait
-from ..cdr_fields import joint_state_fields, reference_fields
-from ..msg_conv import (DRIVER_STATE_NAMES, float_array, joint_state, joint_state_arrays,
+from ..cdr_fields import JointStateWriter, joint_state_fields, reference_fields
+from ..msg_conv import (DRIVER_STATE_NAMES, float_array, joint_state_arrays,
                         set_float_array)
 from ..optimize import DESIGN_TOPIC
 from ..plant import KneePlant, MotorConfig
@@ -114,6 +114,7 @@ class SimDriver(LifecycleNode):
         self.watchdog_tripped = False
         self.stuck_q = None
         self.outbox = collections.deque()
+        self.js_writer = JointStateWriter(DRIVER_STATE_NAMES)
         self.pending = None  # (phase time s, stamp, stamp ns) of a reference not yet stepped
         self.cmd_stamp_ns = None  # stamp of the last command (that of the tick it answers)
         self.msg_status = float_array([0.0] * len(STATUS_LABELS), STATUS_LABELS)
@@ -258,9 +259,11 @@ class SimDriver(LifecycleNode):
         patient = self.plant.applied_torque_nm - device
         nan = float("nan")
         qd = self.plant.qd
-        self.outbox.append((time.monotonic(), joint_state(
-            DRIVER_STATE_NAMES, (q[0], q[1], nan, nan), (qd[0], qd[1], nan, nan),
-            (device[0], device[1], current[0], current[1]), stamp)))
+        # CDR bytes laid out once for these names (cdr_fields.JointStateWriter), no message
+        # object per tick; held back fault_latency_s when that fault is injected
+        self.outbox.append((time.monotonic(), self.js_writer.write(
+            stamp.sec, stamp.nanosec, (q[0], q[1], nan, nan), (qd[0], qd[1], nan, nan),
+            (device[0], device[1], current[0], current[1]))))
         self.pub_status.publish(set_float_array(self.msg_status, (
             float(self.watchdog_tripped), float(self.de_energised), *self.winding_c.tolist(),
             *device.tolist(), *patient.tolist())))
