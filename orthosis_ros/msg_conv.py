@@ -37,8 +37,15 @@ def joint_state(names, position=None, velocity=None, effort=None, stamp=None) ->
 
 
 def joint_state_arrays(msg: JointState, names=KNEE_NAMES):
-    """(position, velocity, effort) arrays in ``names`` order; NaN where a field is missing."""
-    idx = [list(msg.name).index(n) for n in names]
+    """(position, velocity, effort) arrays in ``names`` order; NaN where a field is missing.
+
+    ``msg``: a JointState or anything with its fields (:class:`orthosis_ros.cdr_fields.
+    JointStateFields`). ValueError if a name is missing.
+    """
+    all_names = list(msg.name)
+    k = len(names)
+    # the usual layout (the driver's, the commands'): the wanted names first, in order
+    idx = slice(0, k) if all_names[:k] == list(names) else [all_names.index(n) for n in names]
     out = []
     for field in (msg.position, msg.velocity, msg.effort):
         a = np.asarray(field, dtype=float)

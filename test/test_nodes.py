@@ -189,7 +189,8 @@ class Feeder:
         self.diags.append(dict({kv.key: kv.value for kv in st.values}, level=st.message))
 
     def tick(self, knee_q=None, knee_qd=None, torque=(10.0, 10.0), current=(1.0, 1.0),
-             reference=True, command=True, joint_states=True, faulty=False):
+             reference=True, command=True, joint_states=True, faulty=False,
+             js_names=KNEE_NAMES):
         t = (self.k % 800) / 100.0
         g = evaluate_gait(self.gait, t)
         if reference:
@@ -203,7 +204,7 @@ class Feeder:
         if joint_states:
             now = self.node.get_clock().now().to_msg()
             stamp = f"{now.sec}.{now.nanosec:09d}"
-            self.pub_js.publish(joint_state(KNEE_NAMES, q, qd, [0.0, 0.0], now))
+            self.pub_js.publish(joint_state(js_names, q, qd, [0.0, 0.0], now))
         self.sent.append((stamp, faulty))
         self.k += 1
 
@@ -258,6 +259,8 @@ _STALE_PERIODS = 5
 
 @pytest.mark.parametrize("fault, level, reason", [
     (dict(knee_q=np.array([np.nan, 0.5])), "DE_ENERGISE", "non_finite"),
+    # joint states without the knees: their angles are unknown, as good as non-finite
+    (dict(js_names=["right_hip", "left_hip"]), "DE_ENERGISE", "non_finite"),
     (dict(knee_q=np.array([2.9, 0.5])), "STOP_ASSIST", "out_of_range"),  # angle range
     (dict(torque=(400.0, 10.0)), "DE_ENERGISE", "over_torque"),  # limit 300 N m
     (dict(knee_qd=np.array([0.5, -12.0])), "DE_ENERGISE", "over_speed"),  # limit 10 rad/s
@@ -265,7 +268,7 @@ _STALE_PERIODS = 5
     (dict(joint_states=False), "STOP_ASSIST", "stale_input"),
     (dict(reference=False), "STOP_ASSIST", "stale_input"),
     (dict(command=False), "STOP_ASSIST", "stale_input"),
-], ids=["non_finite", "out_of_range", "over_torque", "over_speed", "over_current",
+], ids=["non_finite", "no_knees", "out_of_range", "over_torque", "over_speed", "over_current",
         "stale_joint_states", "stale_phase", "stale_command"])
 def test_monitor_trips_within_two_periods_and_latches(ros, fault, level, reason):
     node, start = ros

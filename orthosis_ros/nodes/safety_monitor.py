@@ -34,6 +34,7 @@ import time
 from functools import partial
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
@@ -160,8 +161,12 @@ class SafetyMonitor(LifecycleNode):
             (self.polled_inputs.add(Float64MultiArray, "motor/current", 10), self._on_current),
         ]
         self.subs = [
-            self.create_subscription(JointState, "joint_states", self._on_joint_states, 10),
+            self.create_subscription(JointState, "joint_states", self._on_joint_states, 10,
+                                     raw=True),
         ]
+        self.msg_zmp = PointStamped()
+        self.msg_zmp.header.frame_id = "world"
+        self.msg_dbm = Float64()
         self.srv = self.create_service(Trigger, "safety/reset", self._on_reset)
         period = 1.0 / p["rate_hz"]
         # the joint states' watchdog: half a period past the limit after the last one
@@ -248,25 +253,34 @@ class SafetyMonitor(LifecycleNode):
         stale = sorted(k for k, age in ages.items() if age > limit)
         return stale, max((ages[k] for k in stale), default=0.0)
 
-    def _on_joint_states(self, msg: JointState) -> None:
+    def _on_joint_states(self, data: bytes) -> None:
+        """``joint_states``, serialized (raw subscription: cdr_fields reads it). One without
+        both knees, or not decodable, is evaluated as non-finite knees: it trips."""
         if not self.active:
             return
         self._take_polled()
         self.last["joint_states"] = time.monotonic()
         self.n_js += 1
         self.timer.reset()
-        q, qd, _ = joint_state_arrays(msg)
-        if len(msg.name) > 2 and MOTOR_CURRENT_NAMES[0] in msg.name:
+        msg = stamp = None
+        q = qd = np.full(2, np.nan)
+        try:
+            msg = joint_state_fields(data)
+            stamp = Time(sec=msg.stamp_sec, nanosec=msg.stamp_nanosec)
+            q, qd, _ = joint_state_arrays(msg)
+        except ValueError as exc:  # not decodable, or no knees in it
+            self.get_logger().error(f"joint_states unusable: {exc}", throttle_duration_sec=1.0)
+        if msg is not None and len(msg.name) > 2 and MOTOR_CURRENT_NAMES[0] in msg.name:
             self.current = joint_state_arrays(msg, MOTOR_CURRENT_NAMES)[2]
         dbm = None
         if self.t_cycle is not None and np.all(np.isfinite(q)) and np.all(np.isfinite(qd)):
             zmp, dbm = self.balance(self.t_cycle, q, qd)
-            pt = PointStamped()
-            pt.header.stamp = msg.header.stamp
-            pt.header.frame_id = "world"
+            pt = self.msg_zmp  # reused: publish serialises at once
+            pt.header.stamp = stamp
             pt.point.x = zmp
             self.pub_zmp.publish(pt)
-            self.pub_dbm.publish(Float64(data=dbm))
+            self.msg_dbm.data = dbm
+            self.pub_dbm.publish(self.msg_dbm)
         # the phase's and the command's callbacks of this executor pass have run before this;
         # an input is stale here when it is old and the stream it follows has moved on by more
         # than the limit: after a stall of this executor the phase and joint states still
@@ -279,7 +293,7 @@ class SafetyMonitor(LifecycleNode):
         conds = self.logic.conditions(dbm_m=dbm, knee_q_rad=q, knee_qd_rad_s=qd,
                                       knee_torque_nm=self.torque, motor_current_a=self.current,
                                       stale=bool(stale))
-        self._publish(conds, dbm, stale, input_stamp=msg.header.stamp,
+        self._publish(conds, dbm, stale, input_stamp=stamp,
                       stale_age_s=age_s if stale else None)
 
     def _on_timer(self) -> None:
