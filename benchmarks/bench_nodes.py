@@ -21,7 +21,8 @@ reused JointState with that stamp, a third records the latency; in one executor 
 three processes for ``multi``. The driver and dynamics node are subclassed only to record
 timestamps. Each configuration gets its own ROS_DOMAIN_ID, leased with the node tests' lock files
 (:mod:`orthosis_ros.testing_domains`), discovery is LOCALHOST, the first second is dropped as
-warm-up. ``--executor events`` runs this process on rclpy's experimental EventsExecutor;
+warm-up. Missed periods also get the machine's own floor: a bare Python loop sleeping to
+absolute deadlines, measured first at each rate. ``--executor events`` runs this process on rclpy's experimental EventsExecutor;
 ``--node-executor single|events`` (``$ORTHOSIS_EXECUTOR``, default events) each multi-mode
 process, the pipeline's nodes and the floor's alike. The machine is shared: its load average is
 printed.
@@ -477,6 +478,23 @@ def floor_figures(src: dict, sink: dict, rate_hz: float, seconds: float) -> dict
             "slots": slots, "lost_cmds": lost}
 
 
+def sleep_loop_missed(rate_hz: float, seconds: float) -> tuple[float, float]:
+    """The machine's own floor for missed periods: a bare Python loop sleeping to absolute
+    deadlines (no ROS), run alone. (share of periods woken more than one period late in %,
+    worst lateness in us)."""
+    period = 1.0 / rate_hz
+    n = int(rate_hz * seconds)
+    t0 = time.monotonic()
+    late = np.empty(n)
+    for k in range(n):
+        deadline = t0 + (k + 1) * period
+        wait = deadline - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        late[k] = time.monotonic() - deadline
+    return 100.0 * float(np.mean(late > period)), float(late.max()) * 1e6
+
+
 def _ratio(a: float, b: float) -> str:
     return f"{a / b:5.2f}x" if b > 0 else "  n/a"
 
@@ -516,6 +534,7 @@ def main(argv: list[str] | None = None) -> int:
           f"(pipeline and floor) {os.environ[EXECUTOR_ENV]}")
     results = {}
     rates, modes = args.rates, args.modes
+    sleep_floor = {rate: sleep_loop_missed(rate, args.seconds) for rate in rates}
     for rate in rates:
         for mode in modes:
             for kind, fn in (("floor", run_floor), ("pipeline", run_pipeline)):
@@ -568,7 +587,8 @@ def main(argv: list[str] | None = None) -> int:
                                  f"{lp[1]:.0f} us"))
             if rate == 500.0:
                 verdicts.append((f"{mode} 500 Hz missed periods < 0.1 %", mp < 0.1,
-                                 f"{mp:.3f} % ({p['skipped']}/{p['slots']})"))
+                                 f"{mp:.3f} % ({p['skipped']}/{p['slots']}); raw floor "
+                                 f"{mf:.3f} %, bare sleep loop {sleep_floor[rate][0]:.3f} %"))
     print()
     print("Dynamics node per tick (us): compute = controller tick from the decoded phase time "
           "(the node's compute_us); callback = the whole gait/reference callback: decoding, "
@@ -598,6 +618,12 @@ def main(argv: list[str] | None = None) -> int:
                 shares.append(", ".join(f"{n} {v:.2f}" for n, v in cpu.items())
                               + f" = {sum(cpu.values()):.2f}")
             print(f"{rate:6g} {mode:6} | {shares[0]} | {shares[1]}")
+    print()
+    print("Missed periods of a bare Python loop sleeping to absolute deadlines (no ROS, nothing "
+          "else of this benchmark running): what this machine gives a timer")
+    for rate in rates:
+        miss, worst = sleep_floor[rate]
+        print(f"{rate:6g} Hz: {miss:.3f} % more than a period late, worst {worst:.0f} us")
     print()
     print("Targets")
     for name, ok, fig in verdicts:
