@@ -43,7 +43,7 @@ from orthosis_ros.bringup import stop_process_groups  # noqa: E402
 from orthosis_ros.core import fourbar as fb  # noqa: E402
 from orthosis_ros.core.analysis import analyze_gait  # noqa: E402
 from orthosis_ros.core.body import load_body  # noqa: E402
-from orthosis_ros.core.gait import evaluate_gait, load_gait  # noqa: E402
+from orthosis_ros.core.gait import CONTACT_PHASES, evaluate_gait, load_gait  # noqa: E402
 from orthosis_ros.core.kinematics import JOINTS  # noqa: E402
 from orthosis_ros.msg_conv import KNEE_NAMES, float_array, joint_state, reference_msg  # noqa
 from orthosis_ros.optimize import DESIGN_TOPIC  # noqa: E402
@@ -347,9 +347,10 @@ def test_monitor_diagnostics_on_change_and_each_period_not_every_evaluation(ros)
 
 def test_gait_phase_start_stop_pause(ros):
     node, start = ros
-    phase = []
+    phase, refs = [], []
     node.create_subscription(Float64MultiArray, "gait/phase",
                              lambda m: phase.append(np.array(m.data)), 1000)
+    node.create_subscription(JointTrajectory, "gait/reference", refs.append, 1000)
     start("gait_phase", rate_hz=100.0, autostart=False)
     assert spin_until(node, lambda: node.count_publishers("gait/phase") >= 1, 20)
 
@@ -381,6 +382,22 @@ def test_gait_phase_start_stop_pause(ros):
     assert_allclose(data[n:, 0] * 100.0, np.arange(len(data) - n), rtol=0, atol=1e-6)
     assert_allclose(data[:, 1], data[:, 0], rtol=0, atol=1e-12)  # all within the first cycle
     assert_allclose(data[:, 2], data[:, 1] / 8.0, rtol=0, atol=1e-12)
+    # the phase's stance and contact, and each reference point, are the core's at its time
+    gait = load_gait("config/gait_reduced.yaml")
+    g = evaluate_gait(gait, data[:, 1])
+    assert_allclose(data[:, 3], g.stance_right.astype(float), rtol=0, atol=0)
+    assert_allclose(data[:, 4], [CONTACT_PHASES.index(str(c)) for c in g.contact], rtol=0,
+                    atol=0)
+    assert spin_until(node, lambda: len(refs) >= len(phase), 5)
+    t_ref = np.array([m.points[0].time_from_start.sec + m.points[0].time_from_start.nanosec
+                      * 1e-9 for m in refs])
+    g = evaluate_gait(gait, t_ref)
+    assert all(list(m.joint_names) == list(JOINTS) for m in refs)
+    for field, want in (("positions", g.q), ("velocities", g.qd), ("accelerations", g.qdd)):
+        got = np.array([getattr(m.points[0], field) for m in refs])
+        assert_allclose(got, want, rtol=0, atol=1e-12, err_msg=field)
+    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in refs])
+    assert np.all(np.diff(stamps) > 0) and abs(stamps[-1] - time.time()) < 60  # wall clock
 
 
 def _design_yaml(**changes):

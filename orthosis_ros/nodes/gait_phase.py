@@ -9,7 +9,8 @@ stance side, contact phase index, cycle count). Services ``gait/start``, ``gait/
 
 from __future__ import annotations
 
-import array
+import math
+import struct
 
 import numpy as np
 from rclpy.node import Node
@@ -17,13 +18,16 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from ..bag import serialize_cdr
 from ..core.gait import CONTACT_PHASES, evaluate_gait, load_gait
 from ..core.kinematics import JOINTS
-from ..msg_conv import float_array, reference_msg, seconds_duration, set_float_array
+from ..msg_conv import float_array, reference_msg
 from ._common import (ParamSpec, add_connections_service, config_path, declare_all,
                       run_node)
 
 PHASE_LABELS = ("t_s", "t_cycle_s", "cycle_fraction", "stance_right", "contact_index", "cycle")
+_PHASE = struct.Struct(f"<{len(PHASE_LABELS)}d")
+_STAMP = struct.Struct("<iI")  # header.stamp right after the 4-byte CDR encapsulation
 
 SPECS = {
     "rate_hz": ParamSpec(100.0, "publish rate (Hz); cycle_time_s * rate_hz must be whole",
@@ -48,11 +52,18 @@ class GaitPhasePublisher(Node):
         t = np.arange(self.n_per_cycle) / self.p["rate_hz"]
         g = evaluate_gait(self.gait, t)
         contact = [float(CONTACT_PHASES.index(str(c))) for c in g.contact]
-        self.rows = [(array.array("d", g.q[k]), array.array("d", g.qd[k]),
-                      array.array("d", g.qdd[k]), seconds_duration(float(t[k])),
-                      float(g.stance_right[k]), contact[k]) for k in range(self.n_per_cycle)]
-        self.msg_ref = reference_msg(JOINTS, 0.0, g.q[0], g.qd[0], g.qdd[0])
-        self.msg_phase = float_array([0.0] * len(PHASE_LABELS), PHASE_LABELS)
+        self.rows = [(float(g.stance_right[k]), contact[k]) for k in range(self.n_per_cycle)]
+        # Every tick's reference serialized once (exact CDR, bag.serialize_cdr; ~0.4 kB a
+        # tick, 3 MB at 1 kHz): a tick copies its bytes and writes the stamp, so building the
+        # message and converting it to C (inside the measured latency) is gone from the tick.
+        self.ref_cdr = [serialize_cdr(reference_msg(JOINTS, float(t[k]), g.q[k], g.qd[k],
+                                                    g.qdd[k])) for k in range(self.n_per_cycle)]
+        # the phase array's doubles are its last bytes: found once by their values
+        marker = [float(1 + i) * math.pi for i in range(len(PHASE_LABELS))]
+        self.phase_cdr = bytearray(serialize_cdr(float_array(marker, PHASE_LABELS)))
+        self.phase_offset = bytes(self.phase_cdr).rfind(_PHASE.pack(*marker))
+        if self.phase_offset < 0:
+            raise RuntimeError("gait/phase layout: its data were not found in its CDR bytes")
         self.pub_ref = self.create_publisher(JointTrajectory, "gait/reference", 10)
         self.pub_phase = self.create_publisher(Float64MultiArray, "gait/phase", 10)
         self.create_service(Trigger, "gait/start", self._start)
@@ -93,16 +104,15 @@ class GaitPhasePublisher(Node):
         rate = self.p["rate_hz"]
         kc = self.k % self.n_per_cycle
         t_cycle = kc / rate  # the same grid the dynamics node's table uses
-        q, qd, qdd, from_start, stance_right, contact = self.rows[kc]
-        msg = self.msg_ref  # reused: publish serialises at once
-        pt = msg.points[0]
-        pt.positions, pt.velocities, pt.accelerations = q, qd, qdd
-        pt.time_from_start = from_start
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.pub_ref.publish(msg)
-        self.pub_phase.publish(set_float_array(self.msg_phase, (
-            self.k / rate, t_cycle, kc / self.n_per_cycle, stance_right, contact,
-            float(self.k // self.n_per_cycle))))
+        stance_right, contact = self.rows[kc]
+        buf = bytearray(self.ref_cdr[kc])
+        _STAMP.pack_into(buf, 4, *divmod(self.get_clock().now().nanoseconds, 1_000_000_000))
+        self.pub_ref.publish(bytes(buf))  # bytes go out as they are
+        phase = self.phase_cdr
+        _PHASE.pack_into(phase, self.phase_offset, self.k / rate, t_cycle,
+                         kc / self.n_per_cycle, stance_right, contact,
+                         float(self.k // self.n_per_cycle))
+        self.pub_phase.publish(bytes(phase))
         self.k += 1
 
 
