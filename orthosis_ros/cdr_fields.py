@@ -21,7 +21,7 @@ import struct
 from typing import NamedTuple
 
 __all__ = ["ReferenceFields", "JointStateFields", "reference_fields", "joint_state_fields",
-           "JointStateWriter"]
+           "JointStateWriter", "Float64ArrayWriter"]
 
 _ORDER = {b"\x00\x00": ">", b"\x00\x01": "<"}
 # per byte order: one uint32, (int32 sec, uint32 nanosec)
@@ -206,4 +206,33 @@ class JointStateWriter:
             off = self._offsets.get(field)
             if off is not None:
                 self._doubles.pack_into(buf, off, *values)
+        return bytes(buf)
+
+
+class Float64ArrayWriter:
+    """Serialized ``std_msgs/Float64MultiArray`` messages of ``len(labels)`` doubles, for
+    ``publish(bytes)``: the layout of :func:`orthosis_ros.msg_conv.float_array` (one dimension
+    labelled with the comma-joined labels, size and stride the length, data_offset 0), laid
+    out once; a message packs the doubles into a copy of it.
+    """
+
+    def __init__(self, labels) -> None:
+        labels = list(labels)
+        if not labels:
+            raise ValueError("Float64ArrayWriter: needs one label per value")
+        n = len(labels)
+        out = bytearray(b"\x00\x01\x00\x00")
+        raw = ",".join(labels).encode("utf-8") + b"\x00"
+        out += struct.pack("<II", 1, len(raw)) + raw  # one dim; its label
+        out.extend(bytes(-(len(out) - 4) % 4))
+        out += struct.pack("<II", n, n)  # size, stride
+        out += struct.pack("<II", 0, n)  # data_offset, data count
+        out.extend(bytes(-(len(out) - 4) % 8))
+        self.offset = len(out)
+        self._template = bytes(out + bytes(8 * n))
+        self._doubles = struct.Struct(f"<{n}d")
+
+    def write(self, values) -> bytes:
+        buf = bytearray(self._template)
+        self._doubles.pack_into(buf, self.offset, *values)
         return bytes(buf)

@@ -15,11 +15,13 @@ pytest.importorskip('rclpy')
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from rosbags.typesys import get_typestore, Stores  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
 from orthosis_ros.bag import serialize_cdr  # noqa: E402
-from orthosis_ros.cdr_fields import (JointStateWriter, joint_state_fields,  # noqa: E402
-                                     reference_fields)
+from orthosis_ros.cdr_fields import (Float64ArrayWriter, JointStateWriter,  # noqa: E402
+                                     joint_state_fields, reference_fields)
+from orthosis_ros.msg_conv import float_array  # noqa: E402
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 RNG = np.random.default_rng(7)
@@ -124,3 +126,17 @@ def test_joint_state_writer_bytes_are_the_serializers(fields):
         assert list(rb.effort) == values.get('effort', [])
     with pytest.raises(ValueError, match='unknown fields'):
         JointStateWriter(['a'], ('torque',))
+
+
+@pytest.mark.parametrize('labels', [['a'], ['t_s', 'cycle'], ['x_é', 'yy', 'zzz', 'w'] * 4])
+def test_float64_array_writer_bytes_are_the_serializers(labels):
+    """Byte-equal to the exact CDR of msg_conv.float_array with the same labels, and read back
+    by rclpy and the strict rosbags reader."""
+    values = RNG.normal(size=len(labels)).tolist()
+    buf = Float64ArrayWriter(labels).write(values)
+    assert buf == serialize_cdr(float_array(values, labels))
+    rb = TYPESTORE.deserialize_cdr(buf, 'std_msgs/msg/Float64MultiArray')
+    assert list(rb.data) == values and rb.layout.dim[0].label == ','.join(labels)
+    assert list(deserialize_message(buf, Float64MultiArray).data) == values
+    with pytest.raises(ValueError, match='one label per value'):
+        Float64ArrayWriter([])
