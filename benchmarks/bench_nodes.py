@@ -115,7 +115,7 @@ def probed_dynamics_class():
         def _on_reference(self, msg):
             t0 = time.perf_counter()
             super()._on_reference(msg)
-            self.ticks.add(self.msg_out.data[11], (time.perf_counter() - t0) * 1e6)
+            self.ticks.add(self.last_output[11], (time.perf_counter() - t0) * 1e6)
 
         def results(self):
             return {"ticks": self.ticks.array()}

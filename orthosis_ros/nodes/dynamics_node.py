@@ -28,9 +28,8 @@ from ..controller import AssistController, ControllerConfig
 from ..core import fourbar as fb
 from ..core.body import load_body
 from ..core.gait import load_gait
-from ..cdr_fields import JointStateWriter, reference_fields
-from ..msg_conv import (KNEE_NAMES, PINION_NAMES, array_of, float_array, joint_state_arrays,
-                        set_float_array)
+from ..cdr_fields import Float64ArrayWriter, JointStateWriter, reference_fields
+from ..msg_conv import KNEE_NAMES, PINION_NAMES, array_of, joint_state_arrays
 from ..optimize import DESIGN_TOPIC
 from ._common import (ParamSpec, add_connections_service, config_path, declare_all,
                       run_node)
@@ -71,7 +70,8 @@ class DynamicsNode(Node):
         # message object per tick; the output array is a reused message (its layout set here)
         self.cmd_writer = JointStateWriter(KNEE_NAMES)
         self.motor_writer = JointStateWriter(PINION_NAMES, ("velocity", "effort"))
-        self.msg_out = float_array([0.0] * len(OUTPUT_LABELS), OUTPUT_LABELS)
+        self.out_writer = Float64ArrayWriter(OUTPUT_LABELS)
+        self.last_output = (0.0,) * len(OUTPUT_LABELS)  # what dynamics/output last sent
         # raw: the callback reads the stamp and phase time from the CDR bytes
         # (orthosis_ros.cdr_fields), not from a whole message object built per tick
         self.create_subscription(JointTrajectory, "gait/reference", self._on_reference, 10,
@@ -182,9 +182,9 @@ class DynamicsNode(Node):
                                                    (tau_r, tau_l)))
         self.pub_motor.publish(self.motor_writer.write(sec, nsec, None, (spd_r, spd_l),
                                                        (pin_r, pin_l)))
-        self.pub_out.publish(set_float_array(self.msg_out, (
-            t_cycle, ff_r, ff_l, tau_r, tau_l, pin_r, pin_l, pw_r, pw_l, el_r, el_l, compute_us,
-            1.0 if enabled else 0.0)))
+        self.last_output = (t_cycle, ff_r, ff_l, tau_r, tau_l, pin_r, pin_l, pw_r, pw_l, el_r,
+                            el_l, compute_us, 1.0 if enabled else 0.0)
+        self.pub_out.publish(self.out_writer.write(self.last_output))
 
 
 def main(args=None) -> None:

@@ -9,7 +9,6 @@ stance side, contact phase index, cycle count). Services ``gait/start``, ``gait/
 
 from __future__ import annotations
 
-import math
 import struct
 
 import numpy as np
@@ -19,14 +18,14 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from ..bag import serialize_cdr
+from ..cdr_fields import Float64ArrayWriter
 from ..core.gait import CONTACT_PHASES, evaluate_gait, load_gait
 from ..core.kinematics import JOINTS
-from ..msg_conv import float_array, reference_msg
+from ..msg_conv import reference_msg
 from ._common import (ParamSpec, add_connections_service, config_path, declare_all,
                       run_node)
 
 PHASE_LABELS = ("t_s", "t_cycle_s", "cycle_fraction", "stance_right", "contact_index", "cycle")
-_PHASE = struct.Struct(f"<{len(PHASE_LABELS)}d")
 _STAMP = struct.Struct("<iI")  # header.stamp right after the 4-byte CDR encapsulation
 
 SPECS = {
@@ -58,12 +57,7 @@ class GaitPhasePublisher(Node):
         # message and converting it to C (inside the measured latency) is gone from the tick.
         self.ref_cdr = [serialize_cdr(reference_msg(JOINTS, float(t[k]), g.q[k], g.qd[k],
                                                     g.qdd[k])) for k in range(self.n_per_cycle)]
-        # the phase array's doubles are its last bytes: found once by their values
-        marker = [float(1 + i) * math.pi for i in range(len(PHASE_LABELS))]
-        self.phase_cdr = bytearray(serialize_cdr(float_array(marker, PHASE_LABELS)))
-        self.phase_offset = bytes(self.phase_cdr).rfind(_PHASE.pack(*marker))
-        if self.phase_offset < 0:
-            raise RuntimeError("gait/phase layout: its data were not found in its CDR bytes")
+        self.phase_writer = Float64ArrayWriter(PHASE_LABELS)
         self.pub_ref = self.create_publisher(JointTrajectory, "gait/reference", 10)
         self.pub_phase = self.create_publisher(Float64MultiArray, "gait/phase", 10)
         self.create_service(Trigger, "gait/start", self._start)
@@ -108,11 +102,9 @@ class GaitPhasePublisher(Node):
         buf = bytearray(self.ref_cdr[kc])
         _STAMP.pack_into(buf, 4, *divmod(self.get_clock().now().nanoseconds, 1_000_000_000))
         self.pub_ref.publish(bytes(buf))  # bytes go out as they are
-        phase = self.phase_cdr
-        _PHASE.pack_into(phase, self.phase_offset, self.k / rate, t_cycle,
-                         kc / self.n_per_cycle, stance_right, contact,
-                         float(self.k // self.n_per_cycle))
-        self.pub_phase.publish(bytes(phase))
+        self.pub_phase.publish(self.phase_writer.write((
+            self.k / rate, t_cycle, kc / self.n_per_cycle, stance_right, contact,
+            float(self.k // self.n_per_cycle))))
         self.k += 1
 
 

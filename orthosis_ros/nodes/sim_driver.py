@@ -42,9 +42,9 @@ from ..controller import _pinion_columns, reference_table
 from ..core import fourbar as fb
 from ..core.body import load_body
 from ..core.gait import load_gait
-from ..cdr_fields import JointStateWriter, joint_state_fields, reference_fields
-from ..msg_conv import (DRIVER_STATE_NAMES, float_array, joint_state_arrays,
-                        set_float_array)
+from ..cdr_fields import (Float64ArrayWriter, JointStateWriter, joint_state_fields,
+                          reference_fields)
+from ..msg_conv import DRIVER_STATE_NAMES, joint_state_arrays
 from ..optimize import DESIGN_TOPIC
 from ..plant import KneePlant, MotorConfig
 from ._common import (ParamSpec, add_connections_service, config_path, declare_all,
@@ -117,7 +117,7 @@ class SimDriver(LifecycleNode):
         self.js_writer = JointStateWriter(DRIVER_STATE_NAMES)
         self.pending = None  # (phase time s, stamp, stamp ns) of a reference not yet stepped
         self.cmd_stamp_ns = None  # stamp of the last command (that of the tick it answers)
-        self.msg_status = float_array([0.0] * len(STATUS_LABELS), STATUS_LABELS)
+        self.status_writer = Float64ArrayWriter(STATUS_LABELS)
         self.pub_js = self.create_lifecycle_publisher(JointState, "joint_states", 10)
         self.pub_status = self.create_lifecycle_publisher(Float64MultiArray, "driver/status", 10)
         self.subs = [
@@ -264,7 +264,7 @@ class SimDriver(LifecycleNode):
         self.outbox.append((time.monotonic(), self.js_writer.write(
             stamp.sec, stamp.nanosec, (q[0], q[1], nan, nan), (qd[0], qd[1], nan, nan),
             (device[0], device[1], current[0], current[1]))))
-        self.pub_status.publish(set_float_array(self.msg_status, (
+        self.pub_status.publish(self.status_writer.write((
             float(self.watchdog_tripped), float(self.de_energised), *self.winding_c.tolist(),
             *device.tolist(), *patient.tolist())))
         now = time.monotonic()
