@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import array
-
 import numpy as np
 from builtin_interfaces.msg import Duration
 from sensor_msgs.msg import JointState
@@ -14,7 +12,6 @@ __all__ = [
     "KNEE_NAMES", "PINION_NAMES", "MOTOR_CURRENT_NAMES", "DRIVER_STATE_NAMES",
     "joint_state", "joint_state_arrays", "reference_msg", "reference_arrays",
     "float_array", "array_of", "duration_s", "seconds_duration", "stamp_s",
-    "reference_time_s", "set_joint_state", "set_float_array",
 ]
 
 KNEE_NAMES = ["right_knee", "left_knee"]
@@ -86,35 +83,6 @@ def reference_arrays(msg: JointTrajectory):
     pt = msg.points[0]
     return (duration_s(pt.time_from_start), np.asarray(pt.positions), np.asarray(pt.velocities),
             np.asarray(pt.accelerations))
-
-
-def reference_time_s(msg: JointTrajectory) -> float:
-    """In-cycle phase time (s) of the first point, without converting the arrays."""
-    d = msg.points[0].time_from_start
-    return d.sec + d.nanosec * 1e-9
-
-
-def set_joint_state(msg: JointState, stamp, position=None, velocity=None, effort=None
-                    ) -> JointState:
-    """Overwrite a reused message's stamp and fields from sequences of floats (per-tick path).
-
-    ``array('d')`` is what the generated setters store, so they take it without a per-element
-    check; building a new JointState and its name list each tick costs several times more.
-    """
-    msg.header.stamp = stamp
-    if position is not None:
-        msg.position = array.array("d", position)
-    if velocity is not None:
-        msg.velocity = array.array("d", velocity)
-    if effort is not None:
-        msg.effort = array.array("d", effort)
-    return msg
-
-
-def set_float_array(msg: Float64MultiArray, values) -> Float64MultiArray:
-    """Overwrite a reused message's data (its layout stays) from a sequence of floats."""
-    msg.data = array.array("d", values)
-    return msg
 
 
 def float_array(values, labels=None) -> Float64MultiArray:
