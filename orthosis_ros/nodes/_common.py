@@ -109,11 +109,14 @@ def connection_counts(node) -> dict[str, dict[str, int]]:
 class PolledInputs:
     """Subscriptions a node reads on demand (take), never woken for by its executor.
 
-    Every subscription in an executor costs its process a wake-up and a callback per message:
-    0.12-0.18 ms of CPU here for a no-op callback at 1 kHz (EventsExecutor; 0.36-0.45 ms on the
-    SingleThreadedExecutor), against 0.03 ms for DDS to receive the message into the reader's
-    queue. An input that only matters when another one is evaluated (the safety monitor reads
-    the phase and the command when a joint state comes) is cheaper taken from its queue then.
+    An input that only matters when another one is evaluated (the safety monitor reads the
+    phase and the command when a joint state comes) is taken from its queue then: the executor
+    does not wake for it, and the evaluation sees exactly what has arrived. What it saves is the
+    wake-up and dispatch, not the take: a typed message is still converted (raw ones are not,
+    see :mod:`orthosis_ros.cdr_fields`). Measured here, the conversion was the larger cost: a
+    subscription with a no-op callback took 0.12-0.18 ms of CPU per message at 1 kHz
+    (EventsExecutor; 0.36-0.45 ms on the SingleThreadedExecutor), but polling the monitor's two
+    typed inputs alone moved it only from 0.56 to 0.54 cores at 1 kHz; raw CDR did the rest.
     The subscriptions live on a companion node ``<owner>_inputs`` (same namespace, never added
     to an executor): rclpy has no subscription outside every executor of its node.
     ``take_all`` drains a queue, oldest first; a queue holds its subscription's ``depth``

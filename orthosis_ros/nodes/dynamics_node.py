@@ -109,8 +109,8 @@ class DynamicsNode(Node):
         """Subscribe to ``joint_states`` while PD feedback or the measured-state mode is on.
 
         Pure feed-forward on the reference (the defaults) never reads the measured knees, and a
-        subscription costs its process ~0.1 ms of CPU per message on the executor's path here,
-        whether or not the callback uses it: at 1 kHz a tenth of a core for nothing.
+        typed subscription with a no-op callback measured 0.12-0.18 ms of CPU per message at
+        1 kHz here (wake-up, take, conversion): over a tenth of a core for nothing.
         """
         c = self.ctl.config
         needed = c.kp_nm_per_rad > 0 or c.kd_nm_s_per_rad > 0 or c.use_measured_state

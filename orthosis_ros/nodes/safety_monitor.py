@@ -13,8 +13,8 @@ joint state, and while the joint states are silent, on a timer.
 Inputs: only ``joint_states`` wakes the node. The phase, command and current are taken from
 their subscriptions' queues when a joint state is evaluated (and by the watchdog timers), as
 if their callbacks had run just before (:class:`orthosis_ros.nodes._common.PolledInputs`, on a
-companion node ``safety_monitor_inputs``): each would otherwise cost the process a wake-up and
-a callback, ~0.1 ms of CPU, per message.
+companion node ``safety_monitor_inputs``), so an evaluation reads exactly what has arrived
+and the executor wakes once per tick.
 
 Staleness: each joint state evaluates the ages of the phase and the command. A
 one-shot watchdog, pushed back by every joint state, fires when the joint states themselves
@@ -150,7 +150,7 @@ class SafetyMonitor(LifecycleNode):
         self.pub_state = self.create_lifecycle_publisher(String, "safety/state", 10)
         self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, "/diagnostics", 10)
         # the phase, command and current are read when a joint state is evaluated: taken from
-        # their queues then, not each woken for (PolledInputs: ~0.1 ms of CPU a message saved)
+        # their queues then, not each woken for (PolledInputs)
         self.polled_inputs = PolledInputs(self)
         self.polled = [
             # raw: read from the CDR bytes (orthosis_ros.cdr_fields)
