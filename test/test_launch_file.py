@@ -447,11 +447,27 @@ def test_nodes_take_the_launch_transitions(launch_file, leased_domain, tmp_path)
             rclpy.spin_once(node, timeout_sec=0.05)
         return pred()
 
-    def call(srv_type, service, request, name, timeout_s=30.0):
-        cli = node.create_client(srv_type, service)
+    clients = {}
+
+    def client(srv_type, service):
+        if service not in clients:
+            clients[service] = node.create_client(srv_type, service)
+        return clients[service]
+
+    def call(srv_type, service, request, name, timeout_s=30.0, resend_s=None):
+        """``resend_s``: re-send an idempotent request not answered that long. A server whose
+        response writer has not matched a new client's reader yet drops the response
+        (rmw_fastrtps: "failed to send response"); wait_for_service sees only the request
+        side."""
+        cli = client(srv_type, service)
         assert cli.wait_for_service(timeout_sec=timeout_s), (service, output(name))
-        fut = cli.call_async(request)
-        assert spin_until(fut.done, timeout_s), (service, output(name))
+        end = time.monotonic() + timeout_s
+        while True:
+            fut = cli.call_async(request)
+            wait = min(resend_s or timeout_s, max(0.0, end - time.monotonic()))
+            if spin_until(fut.done, wait) or time.monotonic() >= end:
+                break
+        assert fut.done(), (service, output(name))
         return fut.result()
 
     try:
@@ -473,8 +489,12 @@ def test_nodes_take_the_launch_transitions(launch_file, leased_domain, tmp_path)
                 TransitionEvent, f'/{name}/transition_event',
                 lambda m, n=name: events[n].append((m.start_state.label, m.goal_state.label)),
                 10))
+        for name in names:  # every client made now: matched long before its first call
+            client(GetState, f'/{name}/get_state')
+            client(ChangeState, f'/{name}/change_state')
         for name in names:  # autostart off: nothing until asked
-            state = call(GetState, f'/{name}/get_state', GetState.Request(), name)
+            state = call(GetState, f'/{name}/get_state', GetState.Request(), name,
+                         resend_s=2.0)
             assert state.current_state.label == 'unconfigured', (name, output(name))
         assert spin_until(lambda: all(s.get_publisher_count() for s in subs), 10.0)
         for name, transition in requests:
@@ -485,7 +505,8 @@ def test_nodes_take_the_launch_transitions(launch_file, leased_domain, tmp_path)
             assert spin_until(lambda: events[name][-len(want):] == want, 10.0), \
                 (name, transition, events[name])
         for name in names:
-            state = call(GetState, f'/{name}/get_state', GetState.Request(), name)
+            state = call(GetState, f'/{name}/get_state', GetState.Request(), name,
+                         resend_s=2.0)
             assert state.current_state.label == 'active', (name, output(name))
     finally:
         bringup.stop_process_groups(list(procs.values()))
