@@ -506,6 +506,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="control rates (Hz) to measure; default %(default)s")
     ap.add_argument("--modes", nargs="+", choices=("single", "multi"),
                     default=["single", "multi"], help="bring-up modes to measure")
+    ap.add_argument("--figure", metavar="PNG", default=None,
+                    help="also draw the latency distributions, pipeline against floor, per "
+                         "rate and mode, into this PNG")
     ap.add_argument("--child")
     ap.add_argument("--out")
     ap.add_argument("--rate", type=float, default=100.0)
@@ -630,7 +633,44 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {'MET    ' if ok else 'NOT MET'}  {name}: {fig}")
     print(f"load average at end {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "
           f"total {time.monotonic() - t_start:.0f} s")
+    if args.figure:
+        latency_figure(results, rates, modes, args.figure)
+        print(f"figure: {args.figure}")
     return 0
+
+
+def latency_figure(results: dict, rates, modes, path: str) -> None:
+    """Empirical latency distributions (1 - CDF, log scales): the tail is what differs."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(len(modes), len(rates), figsize=(4.2 * len(rates),
+                             3.4 * len(modes)), squeeze=False, sharex=True, sharey=True)
+    for i, mode in enumerate(modes):
+        for j, rate in enumerate(rates):
+            ax = axes[i][j]
+            for kind, style in (("pipeline", "-"), ("floor", "--")):
+                r, _ = results[(rate, mode, kind)]
+                if r is None or r["latency_us"].size == 0:
+                    continue
+                lat = np.sort(r["latency_us"]) / 1e3
+                tail = 1.0 - np.arange(lat.size) / lat.size
+                ax.step(lat, tail, style, where="post",
+                        label=f"{kind} (p99 {np.percentile(lat, 99):.2f} ms)")
+            ax.axhline(0.01, color="0.7", lw=0.8)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_title(f"{mode}, {rate:g} Hz")
+            ax.legend(fontsize=8)
+            if i == len(modes) - 1:
+                ax.set_xlabel("phase publish -> driver has the command (ms)")
+            if j == 0:
+                ax.set_ylabel("share of ticks slower")
+    fig.suptitle("bench_nodes: latency of the control path against the raw rclpy floor "
+                 "(same hops, same run)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
