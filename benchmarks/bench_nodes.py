@@ -203,13 +203,10 @@ def child_main(name: str, out: str, rate_hz: float, ros_args: list[str]) -> None
         else:
             src, relay, sink = floor_classes(rate_hz)
             node = {"floor_source": src, "floor_relay": relay, "floor_sink": sink}[name]()
-        # the nodes' own process loop (orthosis_ros.nodes._common.run_node): executor from
-        # $ORTHOSIS_EXECUTOR, set by --node-executor, for the floor's processes too
-        from orthosis_ros.nodes._common import freeze_startup_heap, node_executor
-        executor = node_executor(node)
-        freeze_startup_heap()
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        # the nodes' own process loop (orthosis_ros.nodes._common.spin_node, as run_node):
+        # executor from $ORTHOSIS_EXECUTOR, set by --node-executor, for the floor's too
+        from orthosis_ros.nodes._common import spin_node
+        spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError as exc:
@@ -337,6 +334,16 @@ def make_executor(kind: str):
     return bringup_executor(kind)
 
 
+def _tear_down(kids: "Children", nodes: list, executor) -> None:
+    """Stop the child processes, then this process's nodes, executor and context."""
+    import rclpy
+    kids.stop()
+    for n in nodes:
+        n.destroy_node()
+    executor.shutdown()
+    rclpy.try_shutdown()
+
+
 def run_pipeline(mode: str, rate_hz: float, seconds: float, executor_kind: str = "single"
                  ) -> dict:
     import rclpy
@@ -376,11 +383,7 @@ def run_pipeline(mode: str, rate_hz: float, seconds: float, executor_kind: str =
         if mode == "single":
             drv, dyn = nodes[1].results(), nodes[2].results()
     finally:
-        kids.stop()
-        for n in nodes:
-            n.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown()
+        _tear_down(kids, nodes, executor)
     if mode == "multi":
         drv, dyn = _load(out_drv), _load(out_dyn)
     return dict(pipeline_figures(drv, dyn, rate_hz, seconds), cpu=cpu)
@@ -414,11 +417,7 @@ def run_floor(mode: str, rate_hz: float, seconds: float, executor_kind: str = "s
             # + the source's start-up
             cpu = _spin_measured(executor, kids, 1.0 + WARMUP_S, seconds)
     finally:
-        kids.stop()
-        for n in nodes:
-            n.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown()
+        _tear_down(kids, nodes, executor)
     if mode == "multi":
         src, sink = _load(out_src), _load(out_sink)
     return dict(floor_figures(src, sink, rate_hz, seconds), cpu=cpu)

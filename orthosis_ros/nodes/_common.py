@@ -15,7 +15,7 @@ from rclpy.executors import ExternalShutdownException
 
 __all__ = ["ParamSpec", "declare_all", "config_path", "run_node", "connection_counts",
            "add_connections_service", "EXECUTORS", "EXECUTOR_ENV", "executor_kind",
-           "node_executor", "freeze_startup_heap", "PolledInputs"]
+           "node_executor", "freeze_startup_heap", "spin_node", "PolledInputs"]
 
 #: executor choices of a node's own process: rclpy's experimental EventsExecutor or the
 #: SingleThreadedExecutor
@@ -214,26 +214,33 @@ def freeze_startup_heap() -> None:
     gc.freeze()
 
 
-def run_node(node_factory, args=None) -> None:
-    """demos talker.py pattern: spin in try, catch Ctrl-C and external shutdown; spun by
-    :func:`node_executor` (``$ORTHOSIS_EXECUTOR``: ``events`` default, or ``single``)."""
-    rclpy.init(args=args)
-    node = None
-    executor = None
+def spin_node(node) -> None:
+    """A node process's loop: :func:`node_executor`, :func:`freeze_startup_heap`, then
+    ``spin_once`` until the context shuts down; the executor is shut down on the way out
+    (exceptions, Ctrl-C included, pass through to the caller)."""
+    executor = node_executor(node)
     try:
-        node = node_factory()
-        executor = node_executor(node)
         freeze_startup_heap()
         # spin_once in a loop, not executor.spin(): the EventsExecutor's spin() was seen here
         # to stay in C++ at 100 % CPU, running no timer and never letting rclpy's Python SIGINT
         # handler run (the process ignored Ctrl-C); spin_once returns to Python in between
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown()
+
+
+def run_node(node_factory, args=None) -> None:
+    """demos talker.py pattern: spin in try, catch Ctrl-C and external shutdown; spun by
+    :func:`spin_node` (``$ORTHOSIS_EXECUTOR``: ``events`` default, or ``single``)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_factory()
+        spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if executor is not None:
-            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
