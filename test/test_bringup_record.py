@@ -114,3 +114,61 @@ def test_start_waits_for_the_dynamics_joint_states_only_when_it_subscribes(dynam
     driver_report = {'pub': {'/joint_states': 1, '/gait/reference': 0}, 'sub': {}}
     missing = unmatched({'sim_driver': req['sim_driver']}, {'sim_driver': driver_report})
     assert ('sim_driver pub /joint_states 1/2' in missing) == (driver_needs == 2)
+
+
+
+@pytest.mark.parametrize('device', ['default', 'none'])
+def test_recorded_device_is_the_one_the_feed_forward_wore(env, tmp_path, device):
+    """The bag records the device file (issue 10 item 5), so reprocess and rerun recompute on
+    the body the run wore. Reference: the dynamics node's own feed-forward knee torque as
+    recorded in ``dynamics/output`` (ff_right_nm, ff_left_nm), against the core's inverse
+    dynamics at the same phase times on the bag's models. The orthosis's mass moves the knee
+    torque by several N m, so the other body (bare for a run with the device, dressed for one
+    without) must miss the recording by more than 1 N m: the check tells the two apart."""
+    import numpy as np
+    import yaml
+
+    from orthosis_ros.core.body import load_body
+    from orthosis_ros.core.closure import close_double_support
+    from orthosis_ros.core.device import NO_DEVICE, dressed_body, load_device
+    from orthosis_ros.core.dynamics import joint_torques
+    from orthosis_ros.core.gait import evaluate_gait
+    from orthosis_ros.core.kinematics import JOINTS
+    from orthosis_ros.nodes.dynamics_node import OUTPUT_LABELS
+    from orthosis_ros.recording.run_config import load_run_config
+    from orthosis_ros.ros.paths import config_path
+
+    bag_path = tmp_path / 'run'
+    cmd = [sys.executable, '-m', 'orthosis_ros.commands.cli', 'bringup', '--paper-clock',
+           '--cycles', '1', '--cycle-time-s', '1.0', '--record', str(bag_path)]
+    if device == 'none':  # every node without the device, through a params file
+        data = yaml.safe_load(Path(config_path('controller.yaml')).read_text())
+        for node in ('dynamics', 'safety_monitor', 'sim_driver'):
+            data.setdefault(node, {}).setdefault('ros__parameters', {})['device_file'] = 'none'
+        (tmp_path / 'controller.yaml').write_text(yaml.safe_dump(data))
+        cmd += ['--params-file', str(tmp_path / 'controller.yaml')]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    config = load_run_config(bag_path)
+    assert config.from_bag and config.device_recorded
+    if device == 'default':
+        assert config.texts['device'] == Path(config_path('device.yaml')).read_text()
+        assert 'own mass' in config.device_note
+    else:
+        assert config.texts['device'] == NO_DEVICE and 'bare body' in config.device_note
+    body, gait, mech = config.models()
+    rows = np.array([m.message.data for m in bag.read_bag(bag_path, ['/dynamics/output'])])
+    c = {n: i for i, n in enumerate(OUTPUT_LABELS)}
+    t = rows[:, c['t_cycle_s']]
+    ff = rows[:, [c['ff_right_nm'], c['ff_left_nm']]]
+    knees = [JOINTS.index('right_knee'), JOINTS.index('left_knee')]
+
+    def knee_torque(b):
+        g = close_double_support(b, evaluate_gait(gait, t))
+        return joint_torques(b, g.q, g.qd, g.qdd, g.stance_right, g.double_support)[:, knees]
+
+    np.testing.assert_allclose(knee_torque(body), ff, rtol=0, atol=1e-6)
+    bare = load_body(config.write(tmp_path / 'files')['body'])
+    other = bare if device == 'default' else dressed_body(
+        bare, load_device(config_path('device.yaml')), mech)
+    assert np.abs(knee_torque(other) - ff).max() > 1.0

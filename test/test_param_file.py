@@ -131,6 +131,7 @@ def test_the_shipped_params_file_passes():
     ({'gait_phase.autostart': 'yes please'}, ["'yes please' is a string", 'true or false']),
     ({'dynamics.rate_hz': 100}, ['is an integer', 'write 100.0']),
     ({'dynamics.body_file': '/no/such/body.yaml'}, ['no such file']),
+    ({'sim_driver.device_file': '/no/such/device.yaml'}, ['no such file', "'none' to leave"]),
 ])
 def test_bad_values_name_file_line_key_value_and_allowed(tmp_path, change, words):
     path = _controller(tmp_path, **change)
@@ -140,6 +141,16 @@ def test_bad_values_name_file_line_key_value_and_allowed(tmp_path, change, words
     assert '\n' not in line and line.startswith(f'{path}:')
     for w in words:
         assert w in line, line
+
+
+def test_device_file_none_passes_in_every_node(tmp_path):
+    """``device_file: none`` (the orthosis's mass left out) is a value each node takes
+    (core.device.NO_DEVICE); the params file check once refused it as a missing file."""
+    path = _controller(tmp_path, **{f'{n}.device_file': 'none'
+                                    for n in ('dynamics', 'safety_monitor', 'sim_driver')})
+    values = bringup.check_configuration(str(path), {})
+    assert {values[n]['device_file'] for n in ('dynamics', 'safety_monitor',
+                                                'sim_driver')} == {'none'}
 
 
 def test_unknown_node_names_the_nearest():

@@ -83,8 +83,9 @@ def test_replayed_sample_reproduces_recorded_commands(monkeypatch, tmp_path, lea
         p.update({f'{k}_file': files[k] for k in keys})
         # the sample was recorded before the nodes carried the orthosis's own mass (its run
         # configuration names no device file, and its torques are the bare body's): replayed
-        # as it ran. (Bags do not record the device file yet: a known gap, see issue 10.)
-        p.setdefault('device_file', 'none')
+        # as it ran. Bags record the device now; one that does not says so (RunConfig)
+        assert not config.device_recorded and files['device'] == 'none'
+        p.setdefault('device_file', files['device'])
         return [Parameter(k, value=v) for k, v in p.items()]
 
     rclpy.init()

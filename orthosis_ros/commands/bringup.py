@@ -229,16 +229,18 @@ def default_params_file() -> str:
     return config_path("controller.yaml")
 
 
-def config_files(params_file: str) -> dict[str, str]:
-    """body/gait/mechanism file the nodes load: the params file's dynamics *_file, or config/."""
+def config_files(params_file: str, ov: dict[str, dict] | None = None) -> dict[str, str]:
+    """body/gait/mechanism/device file the nodes load: the dynamics node's *_file (the
+    overrides ``ov``, then the params file), or config/'s. The device may be ``none``."""
     import yaml
 
     from ..ros.paths import config_path
-    from ..recording.run_config import CONFIG_FILES
+    from ..recording.run_config import CONFIG_FILES, DEVICE_FILE
     data = yaml.safe_load(Path(params_file).read_text(encoding="utf-8")) or {}
-    dyn = (data.get("dynamics") or {}).get("ros__parameters") or {}
+    dyn = dict((data.get("dynamics") or {}).get("ros__parameters") or {})
+    dyn.update((ov or {}).get("dynamics") or {})
     return {key: dyn.get(f"{key}_file") or str(config_path(name))
-            for key, name in CONFIG_FILES.items()}
+            for key, name in dict(CONFIG_FILES, device=DEVICE_FILE).items()}
 
 
 #: the control loop's node module (``--mode loop``), whose params section is optional
@@ -1049,7 +1051,7 @@ def run(args) -> int:
             from ..nodes.recorder import Recorder as BagRecorder
             from ..recording.run_config import run_custom_data
             bag_recorder = BagRecorder(custom_data=run_custom_data(
-                config_files(params_file), ov, params_file), parameter_overrides=[
+                config_files(params_file, ov), ov, params_file), parameter_overrides=[
                 Parameter(k, value=v) for k, v in recorder_parameters(record, namespace).items()])
             nodes.append(bag_recorder.node)
         if args.rerun:

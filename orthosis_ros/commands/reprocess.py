@@ -36,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"reprocessed {s.stamp_ns.size} joint states ({duration:.2f} s of bag) in "
           f"{timing['total'] * 1e3:.1f} ms ({duration / timing['total']:.0f}x real time); "
           f"model from {'the bag' if timing['from_bag'] else 'config/'}")
+    print(f"  body: {timing['device_note']}")
     if s.unpaired:
         print(f"  {s.unpaired} joint states had no gait/reference of the same stamp: dropped",
               file=sys.stderr)

@@ -517,5 +517,6 @@ def reprocess_bag(bag_path, out_path, csv_path=None) -> tuple[Reprocessed, dict]
         write_csv(result, csv_path)
     t5 = time.perf_counter()
     timing.update(read=t1 - t0, models=t2 - t1, compute=t3 - t2, write_bag=t4 - t3,
-                  write_csv=t5 - t4, total=t5 - t0, from_bag=config.from_bag)
+                  write_csv=t5 - t4, total=t5 - t0, from_bag=config.from_bag,
+                  device_note=config.device_note)
     return result, timing

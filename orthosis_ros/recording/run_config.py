@@ -1,10 +1,16 @@
 """The configuration of a recorded run, stored in its bag so the bag can be recomputed later.
 
-``orthosis bringup --record`` puts the body, gait and mechanism YAML texts the nodes loaded and
-the node parameters into the bag's rosbag2 ``custom_data`` (``metadata.yaml`` and the MCAP
-``rosbag2`` metadata record). The configs in ``config/`` change as the model is refined; a bag
-recomputed with other configs gives other torques, so replay tests and ``orthosis reprocess``
+``orthosis bringup --record`` puts the body, gait, mechanism and device YAML texts the nodes
+loaded and the node parameters into the bag's rosbag2 ``custom_data`` (``metadata.yaml`` and the
+MCAP ``rosbag2`` metadata record). The configs in ``config/`` change as the model is refined; a
+bag recomputed with other configs gives other torques, so replay tests and ``orthosis reprocess``
 use the bag's own copies when it has them.
+
+The device (the orthosis's own parts, ``config/device.yaml``) is recorded as its YAML text, or
+as the word ``none`` when the run left the orthosis's mass out (``device_file: none``). Bags
+recorded before the device was recorded carry no entry: they are recomputed on the bare body,
+and :attr:`RunConfig.device_note` says so (for a bag that ran with the device that is about
+8 N m low at the peak knee torque; the sample bag ran without it).
 """
 
 from __future__ import annotations
@@ -18,11 +24,14 @@ from typing import Any
 
 import yaml
 
-__all__ = ["RunConfig", "CONFIG_FILES", "run_custom_data", "load_run_config", "bag_custom_data"]
+__all__ = ["RunConfig", "CONFIG_FILES", "DEVICE_FILE", "run_custom_data", "load_run_config",
+           "bag_custom_data"]
 
-#: custom_data key -> default file in config/
+#: custom_data key -> default file in config/ (every recorded run has these three)
 CONFIG_FILES = {"body": "body.yaml", "gait": "gait_reduced.yaml",
                 "mechanism": "mechanism_paper.yaml"}
+#: the device's default file in config/; its custom_data entry is optional (older bags lack it)
+DEVICE_FILE = "device.yaml"
 _PREFIX = "orthosis/"
 
 
@@ -46,8 +55,12 @@ def _git_commit(repo: Path) -> str:
 def run_custom_data(files: dict[str, str], parameters: dict[str, dict[str, Any]],
                     params_file: str | None = None) -> dict[str, str]:
     """custom_data entries for a run: each config file's text, the params file's text and the
-    parameter overrides given on top of it (JSON, node name -> overrides)."""
-    data = {f"{_PREFIX}{key}.yaml": Path(path).read_text(encoding="utf-8")
+    parameter overrides given on top of it (JSON, node name -> overrides). ``files["device"]``
+    may be ``none`` (:data:`orthosis_ros.core.device.NO_DEVICE`): recorded as that word."""
+    from ..core.device import NO_DEVICE
+
+    data = {f"{_PREFIX}{key}.yaml": NO_DEVICE if key == "device" and
+            str(path).strip().lower() == NO_DEVICE else Path(path).read_text(encoding="utf-8")
             for key, path in files.items()}
     data[f"{_PREFIX}parameters.json"] = json.dumps(parameters, sort_keys=True)
     if params_file is not None:
@@ -71,7 +84,7 @@ def bag_custom_data(bag_path: str | os.PathLike) -> dict[str, str]:
 class RunConfig:
     """Config texts and parameters of a run; ``from_bag`` says whether they came from the bag."""
 
-    texts: dict[str, str]  # "body"/"gait"/"mechanism" -> YAML text
+    texts: dict[str, str]  # "body"/"gait"/"mechanism"[/"device"] -> YAML text ("none": no device)
     parameters: dict[str, dict[str, Any]]  # node name -> parameter overrides
     from_bag: bool
     params_yaml: str = ""  # the ros2 params file of the run
@@ -83,26 +96,66 @@ class RunConfig:
         out.update(self.parameters.get(node, {}))
         return out
 
+    @property
+    def device_recorded(self) -> bool:
+        """Whether the run says which device it wore (its YAML or ``none``)."""
+        return "device" in self.texts
+
+    @property
+    def device_note(self) -> str:
+        """One line on the device the models below wear, for a command's summary."""
+        from ..core.device import NO_DEVICE
+
+        if not self.device_recorded:
+            return ("the bag does not record the device: recomputed without the orthosis's mass "
+                    "(the bare body)")
+        if self.texts["device"].strip().lower() == NO_DEVICE:
+            return "the run left the orthosis's mass out (device_file none): the bare body"
+        return "with the orthosis's own mass (the run's device file)"
+
     def write(self, folder: str | os.PathLike) -> dict[str, str]:
-        """Write the YAML files into ``folder``; returns key -> path (for the nodes' *_file)."""
+        """Write the YAML files into ``folder``; returns key -> path (for the nodes' *_file).
+
+        A run without the device gives ``"device": "none"`` (no file), and a bag that does not
+        record it gives ``"none"`` too: the nodes then run as that bag's model is recomputed."""
+        from ..core.device import NO_DEVICE
+
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        paths = {}
+        paths = {"device": NO_DEVICE}
         for key, text in self.texts.items():
+            if key == "device" and text.strip().lower() == NO_DEVICE:
+                continue
             paths[key] = str(folder / f"{key}.yaml")
             Path(paths[key]).write_text(text, encoding="utf-8")
         return paths
 
+    def device(self):
+        """The run's :class:`~orthosis_ros.core.device.DeviceSpec`, or None (no device, or not
+        recorded: see :attr:`device_note`)."""
+        from ..core.device import NO_DEVICE, device_from_mapping
+
+        text = self.texts.get("device")
+        if text is None or text.strip().lower() == NO_DEVICE:
+            return None
+        try:
+            return device_from_mapping(_load(text) or {})
+        except ValueError as exc:
+            raise ValueError(f"the run's device config: {exc}") from None
+
     def models(self):
-        """(body, gait, mechanism) loaded from the texts, the gait at the run's cycle time."""
+        """(body, gait, mechanism) loaded from the texts, the gait at the run's cycle time; the
+        body wears the run's device (:func:`~orthosis_ros.core.device.dressed_body`), as the
+        nodes' models did."""
         from ..core import fourbar as fb
         from ..core.body import body_from_mapping
+        from ..core.device import dressed_body
         from ..core.gait import gait_from_mapping
 
         cycle = self.parameters.get("gait_phase", {}).get("cycle_time_s")
-        return (body_from_mapping(_load(self.texts["body"])),
-                gait_from_mapping(_load(self.texts["gait"]), cycle_time_s=cycle),
-                fb.from_mapping(_load(self.texts["mechanism"])))
+        mech = fb.from_mapping(_load(self.texts["mechanism"]))
+        body = dressed_body(body_from_mapping(_load(self.texts["body"])), self.device(), mech)
+        return (body, gait_from_mapping(_load(self.texts["gait"]), cycle_time_s=cycle), mech)
 
 
 def load_run_config(bag_path: str | os.PathLike | None) -> RunConfig:
@@ -113,7 +166,11 @@ def load_run_config(bag_path: str | os.PathLike | None) -> RunConfig:
     keys = [f"{_PREFIX}{k}.yaml" for k in CONFIG_FILES]
     if all(k in data for k in keys):
         params = json.loads(data.get(f"{_PREFIX}parameters.json", "{}"))
-        return RunConfig({k: data[f"{_PREFIX}{k}.yaml"] for k in CONFIG_FILES}, params, True,
-                         data.get(f"{_PREFIX}params_file.yaml", ""))
+        texts = {k: data[f"{_PREFIX}{k}.yaml"] for k in CONFIG_FILES}
+        if f"{_PREFIX}device.yaml" in data:
+            texts["device"] = data[f"{_PREFIX}device.yaml"]
+        return RunConfig(texts, params, True, data.get(f"{_PREFIX}params_file.yaml", ""))
+    # no run configuration in the bag: config/'s defaults, as the nodes load them today
     texts = {k: Path(config_path(f)).read_text(encoding="utf-8") for k, f in CONFIG_FILES.items()}
+    texts["device"] = Path(config_path(DEVICE_FILE)).read_text(encoding="utf-8")
     return RunConfig(texts, {}, False)

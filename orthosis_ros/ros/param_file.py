@@ -325,10 +325,18 @@ def check_value(node: str, name: str, value: Value, spec: ParamSpec) -> None:
 
 
 def _file_value_rules(node: str, name: str, value: Value) -> None:
+    from ..core.device import NO_DEVICE
+
     v = value.value
+    # device_file also takes "none": the orthosis's mass left out (core.device.NO_DEVICE)
+    optional = name == "device_file"
+    if optional and isinstance(v, str) and v.strip().lower() == NO_DEVICE:
+        return
     if name.endswith("_file") and isinstance(v, str) and v and not Path(v).is_file():
         raise ConfigError(f"{value.where()}: {node}.{name}: {v!r}: no such file; allowed: an "
-                          "existing file, or '' for the default in config/")
+                          "existing file, or '' for the default in config/"
+                          + (f", or {NO_DEVICE!r} to leave the orthosis's mass out"
+                             if optional else ""))
 
 
 def _unknown(where: str, what: str, name: str, candidates: Iterable[str], value=None) -> str:
