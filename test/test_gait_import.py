@@ -223,9 +223,11 @@ def test_a_non_periodic_table_is_named():
     (lambda d: d["samples"].update(knee_deg=d["samples"]["knee_flexion_deg"]), "knee_deg"),
     (lambda d: d["samples"].pop("pelvis_tilt_deg"), "pelvis_tilt_deg"),
     (lambda d: d["samples"].pop("ankle_dorsiflexion_deg"), "ankle_dorsiflexion_deg"),
-    # the trial's table gives stance_percent, which takes precedence over events_percent
     (lambda d: (d.pop("stance_percent"), d.update(events_percent={"right_toe_off": 40})),
      "events_percent"),
+    # both: once the events were silently ignored; they may disagree, so neither is chosen
+    (lambda d: d.update(events_percent={"left_toe_off": 14.85, "left_heel_strike": 50.0,
+                                        "right_toe_off": 60.0}), "not both"),
     (lambda d: d.update(stance_percent=45.0, events_percent=None), "between 50 and 100"),
     (lambda d: d.update(harmonics=40), "harmonics=40"),
     (lambda d: d.update(colour="red"), "colour"),
@@ -237,6 +239,16 @@ def test_bad_tables_are_refused_by_name(edit, match):
         data.pop("events_percent")
     with pytest.raises(ValueError, match=match):
         gait_from_table(data, where="bad.csv")
+
+
+def test_a_stance_parameter_over_the_tables_events_is_said():
+    data = table_data()
+    data.pop("stance_percent")
+    data["events_percent"] = {"left_toe_off": 14.85, "left_heel_strike": 50.0,
+                              "right_toe_off": 64.85}
+    spec, issues = gait_from_table(data, where="t.csv", stance_percent=62.0)
+    assert spec.events["right_toe_off"] == pytest.approx(0.62)
+    assert any("stance_percent 62 (given as a parameter) replaces" in str(i) for i in issues)
 
 
 def test_analyze_reads_a_table_and_prints_the_findings(tmp_path, capsys):

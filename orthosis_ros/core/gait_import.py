@@ -258,6 +258,14 @@ def gait_from_table(data: Mapping[str, Any], *, where: str = "gait table",
     mirrored = sides == {"right"}
     ev_given = data.get("events_percent")
     stance = number("stance_percent", stance_percent)
+    if ev_given is not None and data.get("stance_percent") is not None:
+        raise ValueError(f"{where}: give stance_percent or events_percent, not both (they can "
+                         f"disagree: stance_percent {data['stance_percent']!r}, "
+                         f"events_percent {ev_given!r})")
+    if ev_given is not None and stance is not None:  # a parameter over the table's events
+        issues.append(GaitIssue("warning", (
+            f"{where}: stance_percent {stance:g} (given as a parameter) replaces the table's "
+            f"events_percent {dict(ev_given) if isinstance(ev_given, Mapping) else ev_given!r}")))
     if ev_given is not None and stance is None:
         if not isinstance(ev_given, Mapping) or set(ev_given) != set(EVENTS):
             raise ValueError(f"{where}: events_percent needs exactly {list(EVENTS)}")
