@@ -129,7 +129,9 @@ def run(tmp: Path, rate_hz: float, mode: str = "multi", cycles: int = 2,
             opt = subprocess.Popen(
                 ["nice", "-n", str(optimize_nice), sys.executable, "-m",
                  "orthosis_ros.commands.cli", "optimize", "--out", str(out), "--no-progress",
-                 "--publish", "--publish-hold", "60", *optimize],
+                 # the take-up, not the design, is under test: a small budget's design
+                 # that fails its fine-grid check is published all the same
+                 "--publish", "--publish-failing", "--publish-hold", "60", *optimize],
                 cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                 start_new_session=True)
         for mapping in designs or []:

@@ -9,6 +9,7 @@ same ids as every other test that starts nodes.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import signal
 import subprocess
@@ -56,6 +57,7 @@ def test_publish_reaches_a_late_transient_local_subscriber(tmp_path: Path) -> No
     proc = subprocess.Popen(
         [sys.executable, "-m", "orthosis_ros.commands.cli", "optimize", "--population", "16",
          "--generations", "4", "--out", str(out), "--no-progress", "--publish",
+         "--publish-failing",  # this small budget's design fails its 1 ms check
          "--publish-hold", "60"],
         cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True)
@@ -117,3 +119,25 @@ def test_publish_reaches_a_late_transient_local_subscriber(tmp_path: Path) -> No
         a, b = getattr(from_topic, field.name), getattr(from_file, field.name)
         assert np.array_equal(a, b) if not isinstance(a, str) else a == b, field.name
     assert from_topic.source.startswith("orthosis optimize")
+
+
+def test_a_design_that_fails_its_check_is_not_published(tmp_path: Path) -> None:
+    """Safety first: without --publish-failing, a design the fine-grid check refuses does not
+    go out to a running controller; the reason names each failed check against its
+    requirement (the budget here is too small for a feasible design)."""
+    out = tmp_path / "opt"
+    proc = subprocess.run(
+        [sys.executable, "-m", "orthosis_ros.commands.cli", "optimize", "--population", "10",
+         "--generations", "5", "--seed", "2", "--out", str(out), "--no-progress", "--publish"],
+        cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    assert "not published" in proc.stderr and "Traceback" not in proc.stderr
+    assert "published the design" not in proc.stdout
+    # each failing check with its value and what it had to meet, read from the report
+    ver = json.loads((out / "report.json").read_text())["verification"]
+    lo, hi = ver["transmission_angle_range_deg"]
+    need = ver["required_transmission_angle_deg"]
+    assert lo < need[0] or hi > need[1]
+    assert (f"transmission_angle: {lo:.2f}..{hi:.2f} deg outside {need[0]:.2f}..{need[1]:.2f}"
+            in proc.stderr), proc.stderr
+    assert (out / "mechanism_optimized.yaml").is_file()  # written, for the user to look at

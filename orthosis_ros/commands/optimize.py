@@ -392,6 +392,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(tcp://host:port; needs the dask extra) instead of local processes")
     parser.add_argument("--publish", action="store_true",
                         help=f"publish the design on {DESIGN_TOPIC} (needs ROS 2)")
+    parser.add_argument("--publish-failing", action="store_true",
+                        help="with --publish: publish the design even when it fails its own "
+                             "fine-grid check (by default such a design is not published)")
     parser.add_argument("--namespace", default="", metavar="NS",
                         help="with --publish: the orthosis's ROS namespace (as bringup's "
                         "--namespace; default the root)")
@@ -479,11 +482,9 @@ def run(args: argparse.Namespace) -> int:
                       out / "convergence.png")
     for ver in per_gait:
         if not ver["ok"]:
-            failed = [k for k, c in ver["checks"].items()
-                      if not (c["holds_with_margin"] and c["holds_at_limit"])]
             print(f"orthosis optimize: warning: the written design fails the "
                   f"{ver['grid_dt_s'] * 1e3:g} ms check on {ver['gait']}: "
-                  f"{', '.join(failed) or 'assembly'}", file=sys.stderr)
+                  f"{'; '.join(failed_checks(ver, problem.config))}", file=sys.stderr)
         print(f"{ver['gait']}, {ver['grid_dt_s'] * 1e3:g} ms check of the read-back file: "
               f"dead-point margin {ver['dead_point_margin_deg']:.3f} deg, transmission angle "
               f"{ver['transmission_angle_range_deg'][0]:.2f}.."
@@ -497,8 +498,44 @@ def run(args: argparse.Namespace) -> int:
           f"{report['pinion_speed_cost_percent']:+.1f} %); active "
           f"{ours['binding']['active_constraints']}; written to {out}")
     if args.publish:
+        if not report["verified_on_every_gait"] and not args.publish_failing:
+            # safety first: a design its own check refuses does not go to a running controller
+            print("orthosis optimize: not published: the design fails its check (above); "
+                  "give --publish-failing to publish it anyway", file=sys.stderr)
+            return 1
         publish_design(yaml_text, hold_s=args.publish_hold, namespace=args.namespace)
     return 0
+
+
+def failed_checks(ver: dict, config) -> list[str]:
+    """Each check ``ver`` (:func:`~orthosis_ros.core.optimizer.verify_design`) fails, with its
+    value and what was required (the limit, or the limit with the optimiser's margin)."""
+    out = []
+    checks = ver["checks"]
+
+    def fails(name: str) -> bool:
+        c = checks[name]
+        return not (c["holds_with_margin"] and c["holds_at_limit"])
+
+    if not ver["assembled_at_every_point"]:
+        out.append("assembly: the four-bar does not assemble at every point")
+    if fails("dead_point"):
+        out.append(f"dead_point: margin {ver['dead_point_margin_deg']:.3f} deg < "
+                   f"{ver['required_dead_point_margin_deg']:.3f} deg required")
+    if fails("transmission_angle"):
+        lo, hi = ver["transmission_angle_range_deg"]
+        need_lo, need_hi = ver["required_transmission_angle_deg"]
+        out.append(f"transmission_angle: {lo:.2f}..{hi:.2f} deg outside {need_lo:.2f}.."
+                   f"{need_hi:.2f} deg required (the limit with its margin)")
+    if fails("pinion_speed"):
+        out.append(f"pinion_speed: {ver['max_pinion_speed_rpm']:.1f} rpm on the grid (bound "
+                   f"{ver['max_pinion_speed_bound_rpm']:.1f} rpm between points) against "
+                   f"{ver['held_pinion_speed_rpm']:.1f} rpm held (the "
+                   f"{ver['pinion_speed_limit_rpm']:.1f} rpm limit less its margin)")
+    if fails("pinion_torque_rms"):
+        out.append(f"pinion_torque_rms: {ver['rms_pinion_torque_nm']:.3f} N m > "
+                   f"{config.motor.pinion_rms_torque_limit_nm:.3f} N m limit")
+    return out or ["assembly"]
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
