@@ -11,6 +11,7 @@ measured here too (CPU time, as the machine is shared and its load varies from r
 """
 
 import resource
+import os
 import subprocess
 import sys
 import time
@@ -96,7 +97,15 @@ def test_bad_file_is_one_line_and_status_2_before_anything_starts(tmp_path, leas
     for w in words:
         assert w in lines[0], lines[0]
     if path.startswith('bringup'):
-        assert elapsed < 2.0, f'{path} took {elapsed:.2f} s to refuse the file'
+        # the issue's "fails in under 2 s": the CPU it spends always (load does not inflate
+        # it), and the wall time too while the machine is not overloaded (at load 9 on 2
+        # cores the same refusal took 3-16 s of wall time for about 1 s of CPU)
+        assert cpu < 2.0, f'{path} spent {cpu:.2f} s of CPU to refuse the file'
+        if os.getloadavg()[0] < (os.cpu_count() or 1):
+            assert elapsed < 2.0, f'{path} took {elapsed:.2f} s to refuse the file'
+        else:  # overloaded: the wall time is the scheduler's; the old fault was the 30 s
+            # connection timeout after starting the nodes, which this still catches
+            assert elapsed < 25.0, f'{path} took {elapsed:.2f} s to refuse the file'
     else:  # no node is built: the cost is the module import, not a start-up or a timeout
         assert cpu < node_import_cpu_s + 0.5, (cpu, node_import_cpu_s)
         assert elapsed < 60.0
