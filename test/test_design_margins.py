@@ -56,6 +56,30 @@ def test_knee_extremes_match_a_dense_grid_and_respect_the_bound(body_gait) -> No
     assert samples.knee_angle_rad.max() < hi - 1e-6
 
 
+def test_check_grid_has_both_sides_of_every_event_of_a_rollover_gait() -> None:
+    """The fine check once knew only the paper's switch fractions, so a heel-strike gait's own
+    events fell between its points. Reference: the events as written in the gait file (% of
+    the cycle, each leg's and the mirror half a cycle on), by hand."""
+    spec = load_gait(CONFIG / "gait_upright.yaml")
+    assert spec.contact_model == "rollover"
+    T = spec.cycle_time_s
+    fractions = [0.0, *spec.events.values()]
+    want = np.unique(np.round(np.mod(np.array(fractions + [f + 0.5 for f in fractions]), 1.0)
+                              * T, 9))
+    assert want.size == 4  # heel strikes at 0 and T/2, toe-offs 12.35 % after each
+    t = ge.check_grid(spec, 1e-3)
+    for e in want:
+        assert np.any(np.abs(t - e) < 1e-12), e  # the switch itself (the new phase's start)
+        before = (t > T - 1e-6) if e == 0.0 else ((t < e) & (t > e - 1e-6))
+        assert np.any(before), e  # and its left limit, the old phase's end
+    # the paper's contact: the switches are the flat-foot and double-support fractions
+    paper = load_gait(CONFIG / "gait_reduced.yaml")
+    h = paper.half_cycle_s
+    for f in (0.0, paper.flat_foot_fraction, paper.double_support_fraction):
+        for e in (f * h, f * h + h):
+            assert np.any(np.abs(ge.check_grid(paper, 1e-3) - e) < 1e-12), e
+
+
 @pytest.mark.parametrize("links_mm", [
     (67.82, 25.41, 160.55, 173.14),      # the paper's: dead points at both ends
     (114.95, 36.59, 96.56, 165.45),      # the GA's region

@@ -33,9 +33,10 @@ import numpy.typing as npt
 
 from .analysis import KNEE_COLUMNS, gait_samples
 from .body import BodyModel
-from .gait import GaitSpec
+from .gait import EVENTS, GaitSpec
 
-__all__ = ["SIDES", "KneeExtremes", "check_grid", "knee_states", "knee_extremes"]
+__all__ = ["SIDES", "KneeExtremes", "event_times", "check_grid", "knee_states",
+           "knee_extremes"]
 
 FloatArray = npt.NDArray[np.float64]
 SIDES: tuple[str, ...] = ("right", "left")
@@ -44,8 +45,28 @@ _REFINE_POINTS = 401
 _RATE_PEAK_SHARE = 0.5
 
 
+def event_times(gait: GaitSpec) -> FloatArray:
+    """The gait's phase switches in one cycle ``[0, T)`` [s], sorted and unique (to 1 ns).
+
+    Rollover contact: right heel strike (0), left toe-off, left heel strike and right toe-off
+    (``gait.events``) and the same half a cycle on. The paper's contact: the start, the end of
+    flat foot and of the toe-only phase of each half cycle.
+    """
+    T = gait.cycle_time_s
+    if gait.contact_model == "rollover":
+        f = [0.0] + [float(gait.events[k]) for k in EVENTS]
+    else:
+        h = 0.5
+        f = [0.0, h * gait.flat_foot_fraction, h * gait.double_support_fraction, h]
+        f = f + [h + x for x in f[1:3]]
+    f = np.mod(np.array(f + [x + 0.5 for x in f]), 1.0)
+    return np.unique(np.round(f * T, 9))
+
+
 def check_grid(gait: GaitSpec, dt_s: float) -> FloatArray:
     """Times of one cycle ``[0, T)`` [s]: a ``dt_s`` grid, every knot, both sides of a switch.
+
+    The switches are :func:`event_times` (heel strikes and toe-offs of a rollover gait too).
 
     Parameters
     ----------
@@ -64,9 +85,7 @@ def check_grid(gait: GaitSpec, dt_s: float) -> FloatArray:
     half = gait.half_cycle_s
     uniform = np.arange(int(np.ceil(period / dt_s))) * dt_s
     knots = np.asarray(gait.knot_time_s, dtype=float)
-    switches = np.array([f * half for f in (0.0, gait.flat_foot_fraction,
-                                            gait.double_support_fraction)])
-    switches = np.concatenate([switches, switches + half])
+    switches = event_times(gait)
     # the phase label flips at the switch: its left limit is the other phase's end
     before = switches - min(1e-9, 1e-3 * dt_s)
     t = np.concatenate([uniform, knots, knots + half, switches, before])

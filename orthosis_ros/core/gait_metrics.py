@@ -20,8 +20,8 @@ from . import fourbar as fb
 from .analysis import KNEE_COLUMNS, GaitAnalysis, analyze_gait
 from .body import BodyModel
 from .device import DeviceSpec, body_with_device, device_parts
-from .gait import EVENTS, GaitSpec
-from .gait_extremes import knee_extremes
+from .gait import GaitSpec
+from .gait_extremes import check_grid, event_times, knee_extremes
 
 __all__ = ["GRID_DT_S", "GaitReport", "event_times", "check_times", "stance_masks", "report"]
 
@@ -48,27 +48,10 @@ class GaitReport:
     pinion_peak_rpm: float
 
 
-def event_times(gait: GaitSpec) -> np.ndarray:
-    """Right heel strike, left toe-off, left heel strike, right toe-off (s) and the mirror."""
-    T = gait.cycle_time_s
-    if gait.contact_model == "rollover":
-        f = [0.0] + [float(gait.events[k]) for k in EVENTS]
-    else:
-        h = 0.5
-        f = [0.0, h * gait.flat_foot_fraction, h * gait.double_support_fraction, h]
-        f = f + [h + x for x in f[1:3]]
-    f = np.mod(np.array(f + [x + 0.5 for x in f]), 1.0)
-    return np.unique(np.round(f * T, 9))
-
-
 def check_times(gait: GaitSpec, dt_s: float = GRID_DT_S) -> np.ndarray:
-    """A ``dt_s`` grid over one cycle, every knot (both legs) and event, each on both sides."""
-    T = gait.cycle_time_s
-    knots = np.asarray(gait.knot_time_s, dtype=float)
-    marks = np.concatenate([knots, knots + gait.half_cycle_s, event_times(gait)])
-    t = np.concatenate([np.arange(int(round(T / dt_s))) * dt_s, marks - 1e-7, marks + 1e-7])
-    t = np.unique(np.round(np.mod(t, T), 9))
-    return t[t < T]
+    """The fine grid of the figures: :func:`.gait_extremes.check_grid` at ``dt_s`` (a uniform
+    grid, every knot of both legs and both sides of every event of :func:`event_times`)."""
+    return check_grid(gait, dt_s)
 
 
 def stance_masks(gait: GaitSpec, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
