@@ -205,3 +205,83 @@ def test_an_old_bag_replays_reprocesses_and_exports_under_todays_names(tmp_path,
     old_result, _ = reprocess_bag(old, tmp_path / 'old_re')
     np.testing.assert_array_equal(old_result.table, new_result.table)
     assert bag_to_rrd(old, tmp_path / 'old.rrd') == bag_to_rrd(SAMPLE, tmp_path / 'new.rrd')
+
+
+INTRUDER = '''
+import sys, time
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+rclpy.init()
+node = rclpy.create_node('intruder')
+pub = node.create_publisher(DiagnosticStatus, sys.argv[1], 10)
+print('up', flush=True)
+end = time.monotonic() + 120
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+'''
+
+
+@pytest.mark.parametrize('mode, namespace', [('single', ''), ('multi', '/left_leg')])
+def test_a_second_writer_on_the_domain_is_refused_before_the_gait(env, tmp_path, mode,
+                                                                  namespace):
+    """An outside process (a foreign rclpy node) already writes the run's safety/state in the
+    same domain and namespace: the driver would trip foreign_writer for the whole run, so
+    bringup stops before the gait with one line naming the topic and the writers."""
+    topic = with_namespace('/' + topics.SAFETY_STATE, namespace)
+    intruder = subprocess.Popen([sys.executable, '-c', INTRUDER, topic], env=env,
+                                stdout=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert intruder.stdout.readline().strip() == 'up'
+        cmd = [sys.executable, '-m', 'orthosis_ros.commands.cli', 'bringup', '--mode', mode,
+               '--cycles', '1', '--paper-clock', '--rate-hz', '25']
+        if namespace:
+            cmd += ['--namespace', namespace]
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    finally:
+        intruder.terminate()
+        intruder.wait(10)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert 'Traceback' not in proc.stderr
+    before = [x for x in proc.stderr.splitlines() if 'another writer on the control' in x]
+    during = [x for x in proc.stderr.splitlines() if 'the driver found another writer' in x]
+    # seen in the graph before the gait (usual), or, when discovery is slower than bringup's
+    # 2 s watch, by the driver's own check in the first ticks: the run stops at once
+    assert before or during, proc.stderr
+    if before:
+        assert f'{topic} has 2 publishers' in before[0], before[0]
+        assert '/intruder' in before[0] or 'not named yet' in before[0], before[0]
+        assert 'phase ticks' not in proc.stdout  # no gait ran
+    else:
+        assert f'foreign_writer: {topic}' in during[0], during[0]
+        ticks = int(proc.stdout.split('phase ticks')[0].split()[-1].split('/')[0])
+        assert ticks < 200, proc.stdout  # stopped, not run to the end
+
+
+def test_a_writer_that_joins_mid_run_stops_the_run(env, tmp_path):
+    """The same foreign writer, started once the gait runs: the driver latches
+    foreign_writer (it owns that check), and bringup stops the run with one line naming it and
+    exit status 1, instead of running on to the end with the knee held."""
+    topic = '/' + topics.SAFETY_STATE
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'orthosis_ros.commands.cli', 'bringup', '--cycles', '1',
+         '--paper-clock', '--rate-hz', '25'], env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, start_new_session=True)
+    intruder = None
+    try:
+        for line in proc.stdout:  # bringup says its scheduling just before the gait starts
+            if 'SCHED_' in line or 'time-shared' in line:
+                break
+        intruder = subprocess.Popen([sys.executable, '-c', INTRUDER, topic], env=env,
+                                    stdout=subprocess.PIPE, text=True, start_new_session=True)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        for p in (proc, intruder):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                p.wait(10)
+    assert proc.returncode == 1, out + err
+    during = [x for x in err.splitlines() if 'the driver found another writer' in x]
+    assert during and f'foreign_writer: {topic}' in during[0], err
+    ticks = int(out.split('phase ticks')[0].split()[-1].split('/')[0])
+    assert ticks < 200, out  # the 8 s cycle at 25 Hz was not run to its end
+    assert 'Traceback' not in err

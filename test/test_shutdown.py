@@ -38,3 +38,26 @@ def test_node_stops_quietly_on_sigint(module, leased_domain, tmp_path):
     text = err_path.read_text()
     assert rc == 0, text
     assert 'FATAL' not in text and 'Traceback' not in text, text
+
+
+@pytest.mark.parametrize('delay_s', [0.05, 0.3, 0.8])
+def test_bringup_stops_a_node_still_starting_without_a_traceback(delay_s, leased_domain,
+                                                                  tmp_path):
+    """bringup stops its node processes when a start-up check fails (a bad connection, a
+    second writer): a node still importing rclpy has no stop handler yet, and the SIGINT that
+    bringup sent then printed a KeyboardInterrupt traceback into bringup's own stderr. Its
+    stop_process_groups sends SIGTERM, whose default ends a process that has not started."""
+    from orthosis_ros.commands.bringup import stop_process_groups
+
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONPATH=str(REPO_ROOT) + os.pathsep + os.environ.get('PYTHONPATH', ''))
+    err_path = tmp_path / 'err.txt'
+    with open(err_path, 'w') as err:
+        proc = subprocess.Popen([sys.executable, '-m', 'orthosis_ros.nodes.sim_driver'],
+                                env=env, stdout=err, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        time.sleep(delay_s)
+        stop_process_groups([proc], timeout_s=20.0)
+    text = err_path.read_text()
+    assert proc.returncode in (0, -signal.SIGTERM), (proc.returncode, text)
+    assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text

@@ -130,10 +130,14 @@ def without_namespace(name: str, namespace: str) -> str:
 
 
 def stop_process_groups(procs, timeout_s: float = 5.0) -> None:
-    """SIGINT each node process group still running, SIGKILL the ones not gone after timeout_s."""
+    """SIGTERM each node process group still running, SIGKILL the ones not gone after
+    timeout_s. A started node takes SIGTERM as SIGINT (a clean stop between spins,
+    :func:`orthosis_ros.ros.spin.install_stop_handlers`); one still importing has no handler
+    yet, and SIGTERM's default ends it quietly, where SIGINT printed a KeyboardInterrupt
+    traceback into bringup's stderr."""
     for p in procs:
         if p.poll() is None:
-            os.killpg(p.pid, signal.SIGINT)
+            os.killpg(p.pid, signal.SIGTERM)
     for p in procs:
         try:
             p.wait(timeout=timeout_s)
@@ -650,6 +654,7 @@ class Recorder:
                 live.safety(self.last_stamp_ns, text)
 
         self.driver_events: list[str] = []
+        self.foreign_writer: str | None = None  # the driver's detail, once it latched one
 
         def on_diag(m):  # the driver's own status: its mode and latch (issue 15)
             for st in m.status:
@@ -657,6 +662,8 @@ class Recorder:
                     continue
                 kv = {v.key: v.value for v in st.values}
                 text = f"{st.message}:{kv.get('latched', '')}"
+                if self.foreign_writer is None and "foreign_writer" in kv.get("latched", ""):
+                    self.foreign_writer = kv.get("foreign_writer") or "(no detail)"
                 if not self.driver_events or self.driver_events[-1] != text:
                     if len(self.driver_events) < RunSummary.MAX_STATES:  # bounded
                         self.driver_events.append(text)
@@ -851,8 +858,15 @@ def loop_params_file(params_file: str, ov: dict, out_path: str) -> str:
     return out_path
 
 
+#: How long after ``rclpy.init`` bringup watches the graph for a second writer on its control
+#: topics before the gait may start (s): a participant already on the domain is usually seen in
+#: well under a second on this machine, its endpoints after that; the driver catches a later
+#: one (foreign_writer).
+GRAPH_SETTLE_S = 2.0
+
+
 def _wait_connected(executor, node, local_subs, in_process=None, timeout_s=30.0,
-                    procs=None, loop_mode=False, namespace="") -> None:
+                    procs=None, loop_mode=False, namespace="", settle_until=0.0) -> None:
     """Spin until every node's pipeline topics are matched (:func:`unmatched` is empty).
 
     ``in_process``: name -> node object for nodes in this executor (asked directly); the
@@ -861,12 +875,16 @@ def _wait_connected(executor, node, local_subs, in_process=None, timeout_s=30.0,
     before its writer has matched a reader is lost, and the graph shows an endpoint before the
     other processes have matched it, so counting the graph is not enough; nor are this
     process's own matches, since node-to-node pairs discover each other independently.
+
+    Until ``settle_until`` (``time.monotonic()``) it goes on watching the graph: a control topic
+    with a second publisher (:func:`orthosis_ros.ros.graph.extra_publishers`) ends the wait with
+    a RuntimeError naming the topic and the writers.
     """
     import json
 
     from std_srvs.srv import Trigger
 
-    from ..ros.graph import connection_counts
+    from ..ros.graph import connection_counts, extra_publishers
     in_process = in_process or {}
     names = ("control_loop",) if loop_mode else NODE_MODULES
     clients = {name: node.create_client(Trigger, f"{name}/connections")  # in the namespace
@@ -895,7 +913,16 @@ def _wait_connected(executor, node, local_subs, in_process=None, timeout_s=30.0,
             missing = unmatched(required, reported)
             missing += [f"this process sub {sub.topic_name} 0/1" for sub in local_subs
                         if sub.get_publisher_count() < 1]
-            if not missing:
+            if extra := extra_publishers(node, [with_namespace(t, namespace) for t in PIPELINE]):
+                # a second writer would trip the driver (foreign_writer) for the whole run
+                raise RuntimeError(
+                    "another writer on the control topics, so the run would trip at once: "
+                    + "; ".join(f"{t} has {len(n)} publishers ({', '.join(n)})"
+                                for t, n in extra.items())
+                    + ". Another orthosis system on this ROS_DOMAIN_ID and namespace? Give it "
+                    "another ROS_DOMAIN_ID or --namespace (a run killed in the last ~20 s "
+                    "stays in the graph until its lease runs out)")
+            if not missing and time.monotonic() >= settle_until:
                 return
             end = time.monotonic() + 0.05
             while time.monotonic() < end:
@@ -1011,6 +1038,7 @@ def run(args) -> int:
     install_stop_handlers()
     rclpy.init(args=["--ros-args", *ns_args, "--params-file", params_file],
                signal_handler_options=SignalHandlerOptions.NO)
+    settle_until = time.monotonic() + GRAPH_SETTLE_S
     executor = make_executor(getattr(args, "executor", "events"))
     nodes = []
     bag_recorder = None
@@ -1076,7 +1104,8 @@ def run(args) -> int:
                         {n.get_name(): n for n in nodes if n.get_name() in NODE_MODULES},
                         procs=dict(zip(("control_loop",) if args.mode == "loop"
                                        else NODE_MODULES, procs)),
-                        loop_mode=args.mode == "loop", namespace=namespace)
+                        loop_mode=args.mode == "loop", namespace=namespace,
+                        settle_until=settle_until)
         from ..ros.spin import freeze_startup_heap
         freeze_startup_heap()  # no 17 ms collection over the start-up heap mid-run
         # and once the monitor knows the driver (its heartbeat no longer says awaiting_driver),
@@ -1098,6 +1127,8 @@ def run(args) -> int:
                 break
             if rec.n_reference and time.monotonic() - rec.last_reference > 2.0:
                 break
+            if rec.foreign_writer is not None:
+                break  # the driver holds the knee and refuses resets for the rest of the run
         # before the stopped gait reads as stale; the loop does not go stale when the gait
         # ends, so there the last tick's observations get longer to arrive
         end = time.monotonic() + (0.5 if args.mode == "loop" else 0.05)
@@ -1107,7 +1138,13 @@ def run(args) -> int:
         if bag_recorder is not None and args.mode == "multi":
             _drain(executor, rec)
         _print_summary(summary, args.mode)
-        if summary["reference_ticks"] < expected:
+        if rec.foreign_writer is not None:
+            print("orthosis bringup: the driver found another writer on a control topic "
+                  f"(foreign_writer: {rec.foreign_writer}) and latched; the run stopped. "
+                  "Another orthosis system on this ROS_DOMAIN_ID and namespace? Give it another "
+                  "ROS_DOMAIN_ID or --namespace", file=sys.stderr)
+            status = 1
+        elif summary["reference_ticks"] < expected:
             print("orthosis bringup: the run ended early", file=sys.stderr)
             status = 1
     except (KeyboardInterrupt, ExternalShutdownException):

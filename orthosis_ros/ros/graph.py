@@ -9,7 +9,7 @@ import rclpy
 
 from .topics import CONNECTIONS_SERVICE
 
-__all__ = ["connection_counts", "add_connections_service", "PolledInputs"]
+__all__ = ["connection_counts", "extra_publishers", "add_connections_service", "PolledInputs"]
 
 
 def connection_counts(node) -> dict[str, dict[str, int]]:
@@ -77,6 +77,28 @@ class PolledInputs:
     def destroy(self) -> None:
         self.node.destroy_node()
         self.subscriptions = []
+
+
+def extra_publishers(node, topic_names, expected: int = 1) -> dict[str, list[str]]:
+    """Topics of ``topic_names`` (absolute) with more than ``expected`` publishers in the ROS
+    graph as ``node`` sees it: topic -> the publishing nodes' full names.
+
+    For a system in which each control topic has one writer, a second one is another system on
+    the same domain and namespace, a foreign process, or the endpoint of a killed process whose
+    lease has not yet run out (about 20 s with Fast DDS)."""
+    out = {}
+    for topic in topic_names:
+        infos = node.get_publishers_info_by_topic(topic)
+        if len(infos) > expected:
+            out[topic] = sorted(_node_label(i) for i in infos)
+    return out
+
+
+def _node_label(info) -> str:
+    """``/ns/name`` of an endpoint's node; the graph knows an endpoint before its node's name."""
+    if not info.node_name or info.node_name.startswith("_NODE_NAME_UNKNOWN"):
+        return "a node the graph has not named yet"
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
 def _never_called(_msg) -> None:
