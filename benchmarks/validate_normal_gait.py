@@ -33,12 +33,14 @@ from pathlib import Path
 
 import numpy as np
 
-from orthosis_ros.core.anthropometry import de_leva_body
-from orthosis_ros.core.dynamics import inverse_dynamics
-from orthosis_ros.core.gait import BaseMotion
+from orthosis_ros.core.anthropometry import WINTER_2009, de_leva_body
+from orthosis_ros.core.body import SEGMENTS
+from orthosis_ros.core.dynamics import inverse_dynamics, segment_inertia
 from orthosis_ros.core.gait_import import check_gait, gait_from_table
-from orthosis_ros.core.kinematics import JOINTS, forward_kinematics
+from orthosis_ros.core.kinematics import forward_kinematics
 from orthosis_ros.core.moment_validation import (
+    WINTER_LEG,
+    JointComparison,
     compare_trial,
     filtered_derivatives,
     load_lab_trial,
@@ -57,11 +59,18 @@ TARGET_CORRELATION = 0.85
 TARGET_PEAK = 0.25
 
 
+#: Fourier harmonics kept of the trial's table: about twice the markers' 6 Hz cutoff over the
+#: 1.195 s stride (2 * 6 * 1.195 = 14.3), where their dual-pass Butterworth has already taken the
+#: data down to ~12 %, so the series adds no second low-pass (the import's default, 6, is 5.0 Hz
+#: here: its truncation rings on the foot-flat phase).
+HARMONICS = 15
+
+
 def trial_body_and_gait():
     """The trial, its publisher's moments, the de Leva body and the imported gait."""
     trial = load_lab_trial(TRIAL)
     published = load_published_trial_moments(TRIAL_MOMENTS)
-    data, info = trial_gait_table(trial)
+    data, info = trial_gait_table(trial, both_legs=True, harmonics=HARMONICS)
     body = de_leva_body(round(info["height_m"], 2), trial.body_mass_kg, "male")
     gait, issues = gait_from_table(data, where=TRIAL.name)
     return trial, published, body, gait, info, issues
@@ -81,42 +90,124 @@ HEAD = (f"  {'joint, curve':16s} {'r cycle':>8s} {'r single':>9s} {'peak curve':
         f"peak within +-{100 * TARGET_PEAK:.0f} %")
 
 
-def model_with_smoothed_translation(body, gait, cutoff_hz: float, n: int = 400):
-    """What-if probe: the model's torques with its body translation low-passed (periodic,
-    harmonics up to ``cutoff_hz``), all joint angles unchanged. Returns (t, torque_nm)."""
-    T = gait.cycle_time_s
-    t = np.arange(n) * T / n
+def phases(gait) -> dict[str, tuple[float, float]]:
+    """The right leg's phases, % of the cycle from its heel strike."""
+    ev = gait.events
+    lo, hs, to = (100 * float(ev[k]) for k in ("left_toe_off", "left_heel_strike",
+                                               "right_toe_off"))
+    return {"double 1": (0.0, lo), "single": (lo, hs), "double 2": (hs, to),
+            "swing": (to, 100.0)}
+
+
+def phase_figures(c, spans) -> dict[str, tuple[float, float]]:
+    """Per phase: correlation and RMS difference (N m/kg) of a :class:`JointComparison`."""
+    out = {}
+    for name, (lo, hi) in spans.items():
+        m = (c.percent >= lo - 1e-9) & (c.percent <= hi + 1e-9)
+        d = c.model_nm_per_kg[m] - c.measured_nm_per_kg[m]
+        out[name] = (float(np.corrcoef(c.model_nm_per_kg[m], c.measured_nm_per_kg[m])[0, 1]),
+                     float(np.sqrt(np.mean(d**2))))
+    return out
+
+
+def _model_states(body, gait, t):
     g, _ = evaluate_rollover(body, gait, t)
     kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
-    hp, hv, ha = kin.points["hip"], kin.velocities["hip"], kin.accelerations["hip"]
-    c = hv.mean(axis=0)
-    spec = np.fft.rfft(hp - c * t[:, None], axis=0)
-    k = np.arange(spec.shape[0])
-    w = 2 * np.pi * k / T
-    spec[k > cutoff_hz * T] = 0
-    pf = np.fft.irfft(spec, n, axis=0) + c * t[:, None]
-    vf = np.fft.irfft(1j * w[:, None] * spec, n, axis=0) + c
-    af = np.fft.irfft(-(w**2)[:, None] * spec, n, axis=0)
-    b = g.base
-    g = dataclasses.replace(g, root=g.root + (pf - hp), base=BaseMotion(
-        b.angle, b.rate, b.acc, b.vel + (vf - hv), b.acc_xy + (af - ha)))
-    kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
-    dyn = inverse_dynamics(body, kin, g.stance_right, g.double_support, g.front_root,
-                           rear_share=g.rear_share, foot_patches_x_m=g.foot_patches_x_m)
-    return t, dyn.torque_nm
+    return g, kin
 
 
-def _probe(body, gait, pct, ref, cutoff_hz=6.0):
-    t, tau = model_with_smoothed_translation(body, gait, cutoff_hz)
+def model_kinematics_measured_load(body, gait, trial, pct):
+    """Probe: our bottom-up Newton-Euler on the *model's* right leg (its segments and their
+    motion) with the *measured* right-foot load (the plate's force, its centre of pressure put
+    at the same distance ahead of the model's ankle as ahead of the ankle marker). N m/kg, lab
+    sign, at ``pct``. Where this lies on the published curves, the model's leg kinematics are
+    right and what is left is the load the model infers."""
     T = gait.cycle_time_s
-    stance = pct <= 100 * gait.stance_fraction
+    t = pct / 100.0 * T
+    g, kin = _model_states(body, gait, t)
+    hs, _ = trial_events(trial)
+    tt = trial.time_s
+    load, _, _ = filtered_derivatives(tt, trial.load, 6.0)
+    ankle_marker, _, _ = filtered_derivatives(tt, trial.markers["ankle"], 6.0)
+    on = load[:, 1] > 20.0
+    cop_ahead = np.where(on, load[:, 2] / np.where(on, load[:, 1], 1.0) - ankle_marker[:, 0], 0)
+    f = np.stack([stride_average(tt, load[:, k], hs, pct) for k in range(2)], 1)
+    f[np.abs(f[:, 1]) < 20.0] = 0.0
+    ahead = stride_average(tt, cop_ahead, hs, pct)
+    cop = np.stack([kin.points["right_ankle"][:, 0] + ahead, np.zeros(pct.size)], 1)
+    m, inertia = segment_inertia(body)
+    grav = np.array([0.0, -body.gravity_m_s2])
+    pos, _, acc = kin.com()
+    distal = {"ankle": ("right_ankle", ("right_toe", "right_foot")),
+              "knee": ("right_knee", ("right_toe", "right_foot", "right_shank")),
+              "hip": ("hip", ("right_toe", "right_foot", "right_shank", "right_thigh"))}
+    sign = {"hip": -1.0, "knee": 1.0, "ankle": -1.0}  # CCW on the distal part -> lab sign
     out = {}
-    for j in ("hip", "knee", "ankle"):
-        m = -tau[:, JOINTS.index(f"right_{j}")] / body.total_mass_kg
-        m = np.interp(pct, np.r_[100 * t / T, 100.0], np.r_[m, m[:1]])
-        out[j] = (float(np.corrcoef(m, ref[j])[0, 1]),
-                  float(m[stance].max() / ref[j][stance].max() - 1.0))
+    for joint, (point, segs) in distal.items():
+        J = kin.points[point]
+        mj = -_cross(cop - J, f)
+        for sname in segs:
+            i = SEGMENTS.index(sname)
+            mj = mj + _cross(pos[:, i] - J, m[i] * (acc[:, i] - grav)) + inertia[i] * kin.alpha[:, i]
+        out[joint] = sign[joint] * mj / body.total_mass_kg
     return out
+
+
+def _cross(r, f):
+    return r[:, 0] * f[:, 1] - r[:, 1] * f[:, 0]
+
+
+def top_down_from_markers(trial, pct):
+    """Probe: the right knee's moment top-down (thigh, HAT and the other leg above it) from the
+    measured markers alone, no force plate: Winter's segments (his HAT from the trochanter to the
+    shoulder marker), the other leg the measured one half a stride later about the hip marker.
+    Valid in the right single support only. N m/kg, extensor positive, at ``pct``."""
+    tt = trial.time_s
+    M = trial.body_mass_kg
+    grav = np.array([0.0, -9.81])
+    P, A = {}, {}
+    for k, xy in trial.markers.items():
+        P[k], _, A[k] = filtered_derivatives(tt, xy, 6.0)
+    hs, _ = trial_events(trial)
+    half = float(np.mean(np.diff(tt[hs]))) / 2
+
+    def later(x):
+        return np.stack([np.interp(tt + half, tt, x[:, k]) for k in range(2)], 1)
+
+    PL = {k: P["hip"] + later(P[k] - P["hip"]) for k in ("hip", "knee", "ankle", "heel", "mtp")}
+    AL = {k: A["hip"] + later(A[k] - A["hip"]) for k in ("hip", "knee", "ankle", "heel", "mtp")}
+    hat = ("hip", "shoulder", *WINTER_2009["hat"])
+    parts = [(WINTER_LEG["thigh"], P, A), (hat, P, A)] + [
+        (WINTER_LEG[n], PL, AL) for n in ("thigh", "shank", "foot")]
+    J = P["knee"]
+    total = np.zeros(tt.size)
+    for (prox, dist, mf, com, k), Pp, Ap in parts:
+        r = Pp[dist] - Pp[prox]
+        length = float(np.mean(np.linalg.norm(r, axis=1)))
+        _, _, alpha = filtered_derivatives(tt, np.unwrap(np.arctan2(r[:, 1], r[:, 0])), 6.0)
+        c = Pp[prox] + com * r
+        a = Ap[prox] + com * (Ap[dist] - Ap[prox])
+        total += _cross(c - J, mf * M * (a - grav)) + mf * M * (k * length) ** 2 * alpha
+    return stride_average(tt, -total / M, hs, pct)
+
+
+def fix_ledger(trial, published):
+    """The model's knee figures as each fix of this issue's stop is added, and the trial table
+    read as before (one-sided, 6 harmonics, Akima): (label, r cycle, r single, peak error)."""
+    info = trial_gait_table(trial)[1]
+    body = de_leva_body(round(info["height_m"], 2), trial.body_mass_kg, "male")
+    rows = []
+    for label, kw, interp in (
+            ("as before: one-sided table, 6 harmonics, Akima", {}, "akima"),
+            ("+ C2 cubic spline (core fix)", {}, "cubic"),
+            ("+ other leg from the thigh's orientation", {"both_legs": True}, "cubic"),
+            (f"+ {HARMONICS} harmonics (the default)", {"both_legs": True,
+                                                       "harmonics": HARMONICS}, "cubic")):
+        gait, _ = gait_from_table(trial_gait_table(trial, **kw)[0], where=TRIAL.name)
+        gait = dataclasses.replace(gait, interpolation=interp, splines={})
+        c = compare_trial(body, trial, published, gait)["model"]["knee"]
+        rows.append((label, c.correlation, c.correlation_single_support, c.stance_peak_error))
+    return rows
 
 
 def _com_peak(body, gait, n: int = 400) -> float:
@@ -186,10 +277,37 @@ def main() -> int:
           f"{np.corrcoef(grf_model[:, 0], grf_meas[:, 0])[0, 1]:.2f}, range "
           f"{grf_model[:, 0].min():.2f}..{grf_model[:, 0].max():.2f} vs "
           f"{grf_meas[:, 0].min():.2f}..{grf_meas[:, 0].max():.2f}")
-    ref = {j: res["model"][j].measured_nm_per_kg for j in ("hip", "knee", "ankle")}
-    probe = _probe(body, gait, res["model"]["hip"].percent, ref)
-    print("   what-if, the model body's translation low-passed at 6 Hz: " + ", ".join(
-        f"{j} r {r:.2f} peak {100 * e:+.0f} %" for j, (r, e) in probe.items()))
+    spans = phases(gait)
+    print("   per phase of the right leg (% of the cycle): r / RMS difference (N m/kg)")
+    print("  " + " " * 26 + "".join(f"{k} {lo:.0f}-{hi:.0f}".rjust(19)
+                                    for k, (lo, hi) in spans.items()))
+    mk = model_kinematics_measured_load(body, gait, trial, pct)
+    for j in ("hip", "knee", "ankle"):
+        c = res["model"][j]
+        probe = JointComparison(j, pct, mk[j], c.measured_nm_per_kg, 0.0, 0.0, 0.0, 0.0)
+        for label, curve in (("model", c), ("model kin., measured load", probe)):
+            f = phase_figures(curve, spans)
+            print(f"  {j:5s} {label:26s}" + "".join(
+                f"{f[k][0]:10.2f} / {f[k][1]:5.2f}" for k in spans))
+    ss = (pct >= spans["single"][0]) & (pct <= spans["single"][1])
+    td = top_down_from_markers(trial, pct)
+    knee = res["model"]["knee"].measured_nm_per_kg
+    print(f"   top-down from the markers alone (no plate), right single support: knee r "
+          f"{np.corrcoef(td[ss], knee[ss])[0, 1]:.3f}, RMS "
+          f"{np.sqrt(np.mean((td[ss] - knee[ss]) ** 2)):.2f} N m/kg")
+    g, kin = _model_states(body, gait, pct / 100 * gait.cycle_time_s)
+    dyn = inverse_dynamics(body, kin, g.stance_right, g.double_support, g.front_root,
+                           rear_share=g.rear_share, foot_patches_x_m=g.foot_patches_x_m)
+    total = dyn.grf_n[:, 1] / (body.total_mass_kg * body.gravity_m_s2)
+    ds = g.double_support
+    print(f"   model's whole-body vertical ground reaction in double support: "
+          f"{total[ds].min():.2f}..{total[ds].max():.2f} body weights (single support "
+          f"{total[~ds].min():.2f}.."
+          f"{total[~ds].max():.2f}); the plate's right foot alone reaches "
+          f"{grf_meas[:, 1].max():.2f}")
+    print("   the knee as the fixes are added (r cycle, r single support, stance peak error):")
+    for label, r, r_ss, e in fix_ledger(trial, published):
+        print(f"     {label:52s} {r:6.2f} {r_ss:6.2f} {100 * e:+6.0f} %")
     for issue in [*issues, *check_gait(body, gait)]:
         print(f"   {issue}")
 

@@ -3,12 +3,16 @@ force plate in test/data (GaitAnalysisToolKit 0.2.0, Apache-2.0; see test/data/R
 which our own bottom-up inverse dynamics is checked by hand and against the moments its
 publisher computed.
 
-What holds is asserted; the issue's targets (knee moment correlation >= 0.85, stance peak
-within +-25 % per kg) are not met by the model on this trial and are asserted as a strict
-expected failure, so a change that meets them shows up. The bottom-up reference meets them
-(knee r 0.997, peak -2 %) and the model does not (knee r 0.20, peak +269 %): the gap is the
-model's prescribed contact, not the data handling (README, "Validation against measured
-walking"; benchmarks/validate_normal_gait.py prints the same figures).
+What holds is asserted; the issue's targets (knee moment correlation >= 0.85 over the cycle,
+stance peak within +-25 % per kg) are not met by the model on this trial and are asserted as a
+strict expected failure, so a change that meets them shows up. The bottom-up reference meets
+them (knee r 0.997, peak -2 %). The model, after this stop's fixes (a C2 spline for imported
+tables, the other leg from the measured thigh's orientation, 15 harmonics), meets the knee
+correlation in the right single support (0.87, from 0.38) and not over the cycle (0.54, peak
++63 %): in double support the load it infers is wrong (its whole-body vertical reaction swings
+over 0.2-1.8 body weights), while our Newton-Euler on the model's own leg motion with the
+measured load gives knee r >= 0.96 in every phase (benchmarks/validate_normal_gait.py; README,
+"Validation against measured walking").
 """
 
 from __future__ import annotations
@@ -47,11 +51,20 @@ def trial():
     return load_lab_trial(TRIAL)
 
 
-@pytest.fixture(scope="module")
-def trial_comparison(trial):
-    data, info = trial_gait_table(trial)
+#: the validation's table options (benchmarks/validate_normal_gait.py: HARMONICS)
+TABLE = {"both_legs": True, "harmonics": 15}
+
+
+def _body_and_gait(trial, **table):
+    data, info = trial_gait_table(trial, **table)
     body = de_leva_body(round(info["height_m"], 2), trial.body_mass_kg, "male")
     gait, _ = gait_from_table(data, where=TRIAL.name)
+    return body, gait
+
+
+@pytest.fixture(scope="module")
+def trial_comparison(trial):
+    body, gait = _body_and_gait(trial, **TABLE)
     return compare_trial(body, trial, load_published_trial_moments(TRIAL_MOMENTS), gait)
 
 
@@ -104,10 +117,42 @@ def test_bottom_up_reproduces_the_published_moments(trial_comparison):
         assert np.abs(b[joint].model_nm_per_kg - b[joint].measured_nm_per_kg).max() < 0.2
 
 
-@pytest.mark.xfail(strict=True, reason="targets not met: the model computes the ground "
-                   "reaction from whole-body accelerations of a body reconstructed by rigid "
-                   "rolling feet from the joint angles (peak COM acceleration ~350 m/s^2 on "
-                   "this trial); knee r = 0.20, stance peak +269 % (README, Validation)")
+def test_the_model_follows_the_knee_in_single_support(trial_comparison):
+    """Right single support (left toe-off to left heel strike), where the stance leg carries
+    the whole body and the model's top-down knee torque needs no load split: the issue's
+    correlation target holds there (0.87; 0.38 with the Akima spline, the hip angle mirrored
+    about the trochanter-to-shoulder line, and 6 harmonics)."""
+    knee = trial_comparison["model"]["knee"]
+    assert knee.correlation_single_support >= 0.85
+    ss = (knee.percent >= 15.0) & (knee.percent <= 50.0)
+    rms = np.sqrt(np.mean((knee.model_nm_per_kg[ss] - knee.measured_nm_per_kg[ss]) ** 2))
+    assert rms < 0.35  # N m/kg (0.31); the swing of the measured curve there is 0.7
+
+
+def test_the_other_leg_mirrors_the_thighs_orientation(trial):
+    """With ``both_legs`` both feet land alike (the gait is one leg mirrored, so they must);
+    mirroring the hip angle about the trunk line, whose trochanter end rides on the femur, lands
+    the left foot 35 mm into the floor and the right one 6 mm (both legs: 20 mm each, the body's
+    leg and foot proportions against the subject's)."""
+    from orthosis_ros.core.rollover import evaluate_rollover
+
+    def landing(**table):
+        body, gait = _body_and_gait(trial, **table)
+        _, info = evaluate_rollover(body, gait, np.array([0.0]))
+        return info.landing_height_m
+
+    one_sided = landing()
+    both = landing(both_legs=True)
+    assert abs(one_sided["left"] - one_sided["right"]) > 0.010
+    assert abs(both["left"] - both["right"]) < 1e-3
+    assert abs(both["left"]) < abs(one_sided["left"])
+
+
+@pytest.mark.xfail(strict=True, reason="targets not met over the cycle: in double support the "
+                   "model infers the load from the whole body's motion, and the mirrored "
+                   "one-leg table's two legs disagree by 35 mm, which the body takes up in "
+                   "0.18 s (vertical reaction 0.2-1.8 body weights); knee r 0.54, stance peak "
+                   "+63 % (README, Validation)")
 def test_issue_targets_on_the_trial(trial_comparison):
     knee = trial_comparison["model"]["knee"]
     assert knee.correlation >= 0.85
@@ -134,9 +179,7 @@ def test_a_normalised_moment_table_gives_the_trials_comparison(trial, trial_comp
     path.write_text("# the trial's mean published moments\npercent," + ",".join(cols) + "\n"
                     + "".join(f"{p:g}," + ",".join(repr(float(v[i])) for v in cols.values())
                               + "\n" for i, p in enumerate(pct)))
-    data, info = trial_gait_table(trial)
-    body = de_leva_body(round(info["height_m"], 2), trial.body_mass_kg, "male")
-    gait, _ = gait_from_table(data, where=TRIAL.name)
+    body, gait = _body_and_gait(trial, **TABLE)
     got = compare_moments(body, gait, load_measured_moments(path))
     for joint in MEASURED_COLUMNS:
         ref = trial_comparison["model"][joint]

@@ -1,10 +1,14 @@
-"""Gait: joint-angle knot tables interpolated by Akima splines, and the contact phases.
+"""Gait: joint-angle knot tables interpolated by periodic splines, and the contact phases.
 
 A gait is data (``config/gait_*.yaml`` or a CSV of sampled angles). The right leg's joint angles
 are given over one cycle ``[0, T)``: stance in the first half, swing in the second. By default
 the left leg is the same motion half a cycle later (paper §V-A: right stance 0-4 s, left stance
 4-8 s). Each joint angle is a periodic Akima spline (paper assumption 11), so angle, rate and
-acceleration exist at any time.
+acceleration exist at any time. Akima is only C1: its acceleration jumps at every knot and, on a
+smooth curve, is off by up to ~1/2 of the curvature where that changes sign (its slopes weight
+the neighbouring secants unequally there). A gait can instead ask for a periodic C2 cubic spline
+(``interpolation: cubic``); imported lab tables do (:mod:`.gait_import`), since their knots
+sample a smooth Fourier series whose accelerations the model must reproduce.
 
 Contact phases of each half cycle (fractions of the half, paper §V-B for the defaults):
 
@@ -25,7 +29,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.interpolate import Akima1DInterpolator
+from scipy.interpolate import Akima1DInterpolator, CubicSpline, PPoly
 
 from .config import load_config
 from .dynamics import load_share
@@ -36,6 +40,7 @@ __all__ = [
     "CONTACT_PHASES",
     "CONTACT_MODELS",
     "EVENTS",
+    "INTERPOLATIONS",
     "BaseMotion",
     "GaitSpec",
     "GaitSamples",
@@ -56,6 +61,8 @@ CONTACT_PHASES: tuple[str, ...] = ("flat_foot", "toe_only", "double", "heel_only
 CONTACT_MODELS: tuple[str, ...] = ("paper", "rollover")
 #: Events of the rollover model, fractions of the cycle from the right heel strike (0).
 EVENTS: tuple[str, ...] = ("left_toe_off", "left_heel_strike", "right_toe_off")
+#: Knot interpolations: the paper's periodic Akima spline (C1) or a periodic C2 cubic spline.
+INTERPOLATIONS: tuple[str, ...] = ("akima", "cubic")
 _PAD = 4  # knots wrapped on each side so the periodic Akima spline has full stencils
 
 
@@ -75,7 +82,9 @@ class GaitSpec:
     which fixes the body's orientation, and ``events`` (fractions of the cycle, right heel strike
     at 0, in the order 0 < left_toe_off < left_heel_strike < right_toe_off < 1). ``mtp_given``
     False means the table had no MTP angles: the rollover model then keeps the toe flat on the
-    floor while the heel is up (see :mod:`.rollover`).
+    floor while the heel is up (see :mod:`.rollover`). ``interpolation`` is one of
+    :data:`INTERPOLATIONS`: ``akima`` (paper assumption 11, the default) or ``cubic``, a periodic
+    C2 cubic spline through the same knots (continuous accelerations).
     """
 
     cycle_time_s: float
@@ -93,6 +102,7 @@ class GaitSpec:
     events: Mapping[str, float] | None = None
     mtp_given: bool = True
     notes: tuple[str, ...] = ()
+    interpolation: str = "akima"
     splines: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -137,6 +147,9 @@ class GaitSpec:
         if self.load_sharing not in ("smooth", "equal"):
             raise ValueError(f"gait.load_sharing must be 'smooth' or 'equal', got "
                              f"{self.load_sharing!r}")
+        if self.interpolation not in INTERPOLATIONS:
+            raise ValueError(f"gait.interpolation must be one of {list(INTERPOLATIONS)}, got "
+                             f"{self.interpolation!r}")
         if self.contact_model not in CONTACT_MODELS:
             raise ValueError(f"gait.contact_model must be one of {list(CONTACT_MODELS)}, got "
                              f"{self.contact_model!r}")
@@ -164,7 +177,7 @@ class GaitSpec:
         if self.trunk_lean is not None:
             self.splines["trunk_lean"] = self._periodic(np.asarray(self.trunk_lean, float), 0.0)
 
-    def _spline(self, side: str, kind: str) -> Akima1DInterpolator:
+    def _spline(self, side: str, kind: str) -> PPoly:
         T = self.cycle_time_s
         shift = 0.0
         if side == "left" and self.left is not None:
@@ -175,9 +188,18 @@ class GaitSpec:
                 shift = T / 2
         return self._periodic(y, shift)
 
-    def _periodic(self, y: NDArray, shift: float) -> Akima1DInterpolator:
+    def _periodic(self, y: NDArray, shift: float) -> PPoly:
         T = self.cycle_time_s
         t = np.asarray(self.knot_time_s, dtype=float)
+        if self.interpolation == "cubic":
+            # one exactly periodic C2 cubic over [t0, t0 + T], its pieces repeated so that the
+            # breakpoints are laid out as the Akima spline's (x[_PAD] is t0)
+            one = CubicSpline(np.concatenate([t, t[:1] + T]), np.concatenate([y, y[:1]]),
+                              bc_type="periodic")
+            k = t.size
+            x = np.concatenate([t[k - _PAD:] - T, t, t[: _PAD + 1] + T])
+            c = np.concatenate([one.c[:, k - _PAD:], one.c, one.c[:, :_PAD]], axis=1)
+            return PPoly(c, x + shift, extrapolate=False)
         tt = np.concatenate([t[-_PAD:] - T, t, t[:_PAD] + T])
         yy = np.concatenate([y[-_PAD:], y, y[:_PAD]])
         return Akima1DInterpolator(tt + shift, yy)

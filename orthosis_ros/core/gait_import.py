@@ -20,7 +20,11 @@ lines at the top of a CSV; the caller's arguments override them): ``cycle_time_s
 ``stance_percent`` (right toe-off; mirrored table) or ``events_percent`` (``left_toe_off``,
 ``left_heel_strike``, ``right_toe_off``). ``harmonics`` (default :data:`DEFAULT_HARMONICS`): the
 table is fitted by a periodic Fourier series of that many harmonics of the stride frequency
-(a low-pass that also makes it one periodic cycle) and resampled at :data:`KNOTS` knots.
+(a low-pass that also makes it one periodic cycle) and resampled at :data:`KNOTS` knots, which
+the gait interpolates by a periodic C2 cubic spline (``GaitSpec.interpolation = "cubic"``): an
+Akima spline through the same knots is only C1, and its accelerations were off from the series'
+own by up to 16 rad/s^2 at the knee of the measured trial in test/data, which the trunk-down
+kinematics turn into HAT accelerations of metres per second squared.
 ``ankle_offset_deg`` is subtracted from the ankle angles (default: the stance foot's mean pitch
 from the floor at mid-stance, from the opposite toe-off to halfway to the opposite heel strike,
 so the foot is flat there; labs' static calibrations differ, and a foot pitched a few degrees
@@ -342,6 +346,7 @@ def gait_from_table(data: Mapping[str, Any], *, where: str = "gait table",
         trunk_lean=lean,
         events=ev,
         mtp_given=mtp_given,
+        interpolation="cubic",
     )
     return spec, issues
 

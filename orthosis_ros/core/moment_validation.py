@@ -315,7 +315,8 @@ def stride_average(t: NDArray, x: NDArray, heel_strikes: NDArray, percent: NDArr
     return np.mean(curves, axis=0)
 
 
-def trial_gait_table(trial: LabTrial, percent: NDArray | None = None, cutoff_hz: float = 6.0
+def trial_gait_table(trial: LabTrial, percent: NDArray | None = None, cutoff_hz: float = 6.0,
+                     *, both_legs: bool = False, harmonics: int | None = None
                      ) -> tuple[dict[str, Any], dict[str, float]]:
     """A normalised gait table (for :func:`.gait_import.gait_from_table`) of the trial's mean
     stride, and what was measured for it.
@@ -327,6 +328,16 @@ def trial_gait_table(trial: LabTrial, percent: NDArray | None = None, cutoff_hz:
     speed in mid-stance) times the cycle time. Info: ``cycle_time_s``, ``stance_percent``,
     ``stride_length_m``, ``leg_length_m`` (hip to knee to ankle marker), ``height_m`` (from it by
     Winter's proportions: greater trochanter 0.530 H, ankle 0.039 H above the floor).
+
+    ``both_legs``: write ``right_``/``left_`` columns in which the other leg takes the measured
+    thigh's *orientation* half a cycle later (its hip angle is that thigh angle plus the trunk's
+    lean at the time), instead of the measured hip angle half a cycle later (the default, the
+    one-sided table of test/data). The trunk line here runs from the shoulder to the greater
+    trochanter marker, which rides on the femur: it swings with the thigh at the stride
+    frequency (2.9 deg on the trial), and mirroring the hip angle relative to it tilts the other
+    thigh by twice that swing, so the other foot lands 35 mm into the floor. ``harmonics``: put
+    that many Fourier harmonics into the table (:func:`.gait_import.gait_from_table`'s low-pass;
+    ``None`` leaves its default).
     """
     pct = np.linspace(0.0, 100.0, 51) if percent is None else np.asarray(percent, float)
     t = trial.time_s
@@ -363,6 +374,22 @@ def trial_gait_table(trial: LabTrial, percent: NDArray | None = None, cutoff_hz:
         "pelvis_tilt_offset_deg": 0.0,
         "samples": {"percent": pct.tolist(), **{k: v.tolist() for k, v in table.items()}},
     }
+    if harmonics is not None:
+        data["harmonics"] = int(harmonics)
+    if both_legs:
+        half = np.mod(pct - 50.0, 100.0)
+        thigh_deg = np.degrees(stride_average(t, thigh, hs, half))
+        cols: dict[str, Any] = {"percent": pct.tolist(),
+                                "pelvis_tilt_deg": table["pelvis_tilt_deg"].tolist()}
+        for k in ("hip_flexion_deg", "knee_flexion_deg", "ankle_dorsiflexion_deg"):
+            cols[f"right_{k}"] = table[k].tolist()
+            cols[f"left_{k}"] = np.degrees(stride_average(t, angles[k], hs, half)).tolist()
+        cols["left_hip_flexion_deg"] = (thigh_deg + table["pelvis_tilt_deg"]).tolist()
+        data["samples"] = cols
+        del data["stance_percent"]
+        data["events_percent"] = {"left_toe_off": 100.0 * stance - 50.0,
+                                  "left_heel_strike": 50.0,
+                                  "right_toe_off": 100.0 * stance}
     info = {"cycle_time_s": T, "stance_percent": 100.0 * stance, "stride_length_m": belt * T,
             "leg_length_m": leg, "height_m": leg / (0.530 - 0.039)}
     return data, info
