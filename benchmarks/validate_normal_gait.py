@@ -17,9 +17,13 @@ One measured data set nobody here wrote (see test/data/README.md for source and 
 
 Per joint: correlation over the cycle and over the measured leg's single support, the stance
 peak per kg of model and measurement and its error, against the issue's targets (knee
-correlation >= 0.85, stance peak within +-25 %). A diagnosis follows: the model's peak
-whole-body COM acceleration, and a what-if with the model body's translation low-passed at the
-lab's marker cutoff (6 Hz; not the model, a probe of where the error comes from).
+correlation >= 0.85, stance peak within +-25 %). Then the diagnosis, per phase of the right leg
+(double support after its heel strike, single support, double support before its toe-off,
+swing): the model against the published curves, and a probe, our Newton-Euler on the *model's*
+leg motion with the *measured* load (where that matches, the model's kinematics are right and
+the rest is the load it infers); a top-down knee moment from the markers alone in single support
+(what a top-down model can reach with the measured motion); the model's whole-body vertical
+reaction in double support; and the knee's figures as each fix of this stop is added.
 
 Writes docs/figures/lab_trial_moments.png.
 Run: ``.venv/bin/python benchmarks/validate_normal_gait.py [--no-figure]``.
@@ -148,7 +152,8 @@ def model_kinematics_measured_load(body, gait, trial, pct):
         mj = -_cross(cop - J, f)
         for sname in segs:
             i = SEGMENTS.index(sname)
-            mj = mj + _cross(pos[:, i] - J, m[i] * (acc[:, i] - grav)) + inertia[i] * kin.alpha[:, i]
+            mj = (mj + _cross(pos[:, i] - J, m[i] * (acc[:, i] - grav))
+                  + inertia[i] * kin.alpha[:, i])
         out[joint] = sign[joint] * mj / body.total_mass_kg
     return out
 
@@ -201,7 +206,7 @@ def fix_ledger(trial, published):
             ("as before: one-sided table, 6 harmonics, Akima", {}, "akima"),
             ("+ C2 cubic spline (core fix)", {}, "cubic"),
             ("+ other leg from the thigh's orientation", {"both_legs": True}, "cubic"),
-            (f"+ {HARMONICS} harmonics (the default)", {"both_legs": True,
+            (f"+ {HARMONICS} harmonics (this report's table)", {"both_legs": True,
                                                        "harmonics": HARMONICS}, "cubic")):
         gait, _ = gait_from_table(trial_gait_table(trial, **kw)[0], where=TRIAL.name)
         gait = dataclasses.replace(gait, interpolation=interp, splines={})
@@ -292,9 +297,14 @@ def main() -> int:
     ss = (pct >= spans["single"][0]) & (pct <= spans["single"][1])
     td = top_down_from_markers(trial, pct)
     knee = res["model"]["knee"].measured_nm_per_kg
+    off_model = float(np.mean(res["model"]["knee"].model_nm_per_kg[ss] - knee[ss]))
+    off_td = float(np.mean(td[ss] - knee[ss]))
+    shift = -off_td * trial.body_mass_kg / (body.hat.mass_kg * body.gravity_m_s2)
     print(f"   top-down from the markers alone (no plate), right single support: knee r "
           f"{np.corrcoef(td[ss], knee[ss])[0, 1]:.3f}, RMS "
-          f"{np.sqrt(np.mean((td[ss] - knee[ss]) ** 2)):.2f} N m/kg")
+          f"{np.sqrt(np.mean((td[ss] - knee[ss]) ** 2)):.2f} N m/kg; mean offset "
+          f"{off_td:+.2f} N m/kg, the model's {off_model:+.2f} (a HAT COM {100 * shift:.1f} cm "
+          f"further back would remove it: the segment table's mass distribution)")
     g, kin = _model_states(body, gait, pct / 100 * gait.cycle_time_s)
     dyn = inverse_dynamics(body, kin, g.stance_right, g.double_support, g.front_root,
                            rear_share=g.rear_share, foot_patches_x_m=g.foot_patches_x_m)
@@ -334,6 +344,7 @@ def main() -> int:
             ax.plot(b.percent, b.model_nm_per_kg, "C2--", lw=1.5,
                     label="our bottom-up, measured GRF")
             ax.plot(c.percent, c.model_nm_per_kg, "C0-", lw=1, label="model, prescribed contact")
+            ax.plot(pct, mk[joint], "C1:", lw=1.5, label="model kinematics, measured load")
             ax.axvline(100 * gait.stance_fraction, color="0.6", lw=0.8)
             lo = min(c.measured_nm_per_kg.min(), -0.5) - 0.5
             hi = max(c.measured_nm_per_kg.max(), 0.5) + 0.8
