@@ -38,8 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from orthosis_ros.core.anthropometry import WINTER_2009, de_leva_body
-from orthosis_ros.core.body import SEGMENTS
-from orthosis_ros.core.dynamics import inverse_dynamics, segment_inertia
+from orthosis_ros.core.dynamics import inverse_dynamics
 from orthosis_ros.core.gait_import import check_gait, gait_from_table
 from orthosis_ros.core.kinematics import forward_kinematics
 from orthosis_ros.core.moment_validation import (
@@ -49,6 +48,7 @@ from orthosis_ros.core.moment_validation import (
     filtered_derivatives,
     load_lab_trial,
     load_published_trial_moments,
+    model_leg_with_measured_load,
     stride_average,
     trial_events,
     trial_gait_table,
@@ -118,44 +118,6 @@ def _model_states(body, gait, t):
     g, _ = evaluate_rollover(body, gait, t)
     kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
     return g, kin
-
-
-def model_kinematics_measured_load(body, gait, trial, pct):
-    """Probe: our bottom-up Newton-Euler on the *model's* right leg (its segments and their
-    motion) with the *measured* right-foot load (the plate's force, its centre of pressure put
-    at the same distance ahead of the model's ankle as ahead of the ankle marker). N m/kg, lab
-    sign, at ``pct``. Where this lies on the published curves, the model's leg kinematics are
-    right and what is left is the load the model infers."""
-    T = gait.cycle_time_s
-    t = pct / 100.0 * T
-    g, kin = _model_states(body, gait, t)
-    hs, _ = trial_events(trial)
-    tt = trial.time_s
-    load, _, _ = filtered_derivatives(tt, trial.load, 6.0)
-    ankle_marker, _, _ = filtered_derivatives(tt, trial.markers["ankle"], 6.0)
-    on = load[:, 1] > 20.0
-    cop_ahead = np.where(on, load[:, 2] / np.where(on, load[:, 1], 1.0) - ankle_marker[:, 0], 0)
-    f = np.stack([stride_average(tt, load[:, k], hs, pct) for k in range(2)], 1)
-    f[np.abs(f[:, 1]) < 20.0] = 0.0
-    ahead = stride_average(tt, cop_ahead, hs, pct)
-    cop = np.stack([kin.points["right_ankle"][:, 0] + ahead, np.zeros(pct.size)], 1)
-    m, inertia = segment_inertia(body)
-    grav = np.array([0.0, -body.gravity_m_s2])
-    pos, _, acc = kin.com()
-    distal = {"ankle": ("right_ankle", ("right_toe", "right_foot")),
-              "knee": ("right_knee", ("right_toe", "right_foot", "right_shank")),
-              "hip": ("hip", ("right_toe", "right_foot", "right_shank", "right_thigh"))}
-    sign = {"hip": -1.0, "knee": 1.0, "ankle": -1.0}  # CCW on the distal part -> lab sign
-    out = {}
-    for joint, (point, segs) in distal.items():
-        J = kin.points[point]
-        mj = -_cross(cop - J, f)
-        for sname in segs:
-            i = SEGMENTS.index(sname)
-            mj = (mj + _cross(pos[:, i] - J, m[i] * (acc[:, i] - grav))
-                  + inertia[i] * kin.alpha[:, i])
-        out[joint] = sign[joint] * mj / body.total_mass_kg
-    return out
 
 
 def _cross(r, f):
@@ -286,7 +248,7 @@ def main() -> int:
     print("   per phase of the right leg (% of the cycle): r / RMS difference (N m/kg)")
     print("  " + " " * 26 + "".join(f"{k} {lo:.0f}-{hi:.0f}".rjust(19)
                                     for k, (lo, hi) in spans.items()))
-    mk = model_kinematics_measured_load(body, gait, trial, pct)
+    mk = model_leg_with_measured_load(body, gait, trial, pct).moments_nm_per_kg
     for j in ("hip", "knee", "ankle"):
         c = res["model"][j]
         probe = JointComparison(j, pct, mk[j], c.measured_nm_per_kg, 0.0, 0.0, 0.0, 0.0)

@@ -189,3 +189,98 @@ def test_a_normalised_moment_table_gives_the_trials_comparison(trial, trial_comp
                                    rtol=1e-12, atol=1e-12)
         assert got[joint].correlation == pytest.approx(ref.correlation, rel=1e-12)
         assert got[joint].stance_peak_error == pytest.approx(ref.stance_peak_error, rel=1e-12)
+
+
+def test_model_leg_with_measured_load_matches_rnea(trial):
+    """The diagnosis that the model's leg motion is right and its inferred load is not
+    (``model_leg_with_measured_load``) against Pinocchio: the model's right leg as a tree on a
+    planar base at the hip (thigh, then shank, foot, toe), moving as the model's kinematics
+    say, the plate's load applied to the foot as an external force at the centre of pressure
+    the function reports; ``pin.rnea``'s knee and ankle torques and the base's moment about the
+    hip are the three moments, 1e-9 relative, at every 2 % of the cycle (stance and swing)."""
+    import pinocchio as pin
+
+    from orthosis_ros.core.body import SEGMENTS
+    from orthosis_ros.core.kinematics import forward_kinematics
+    from orthosis_ros.core.moment_validation import model_leg_with_measured_load
+    from orthosis_ros.core.rollover import evaluate_rollover
+    from test_dynamics_pinocchio import OUT_OF_PLANE_INERTIA_KG_M2, planar_base_state
+
+    body, gait = _body_and_gait(trial, **TABLE)
+    pct = np.linspace(0.0, 100.0, 51)
+    got = model_leg_with_measured_load(body, gait, trial, pct)
+    assert np.abs(got.force_n[:, 1]).max() > 600.0 and (got.force_n[:, 1] == 0.0).sum() > 10
+    g, _ = evaluate_rollover(body, gait, pct / 100 * gait.cycle_time_s)
+    kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
+
+    model = pin.Model()
+    model.gravity = pin.Motion(np.array([0.0, -body.gravity_m_s2, 0.0]), np.zeros(3))
+
+    def inertia(kind: str, com_x: float) -> pin.Inertia:
+        p = body.segment(kind)
+        rot = np.diag([OUT_OF_PLANE_INERTIA_KG_M2, OUT_OF_PLANE_INERTIA_KG_M2, p.inertia_kg_m2])
+        return pin.Inertia(p.mass_kg, np.array([com_x, 0.0, 0.0]), rot)
+
+    # frames: thigh at the hip, shank at the knee, foot at the ankle, toe at the MTP joint, each
+    # with x along its segment's axis (see core.kinematics)
+    lt, ls, lf = body.thigh.length_m, body.shank.length_m, body.foot.length_m
+    base = model.addJoint(0, pin.JointModelPlanar(), pin.SE3.Identity(), "hip")
+    model.appendBodyToJoint(base, inertia("thigh", body.thigh.com_m - lt), pin.SE3.Identity())
+    ids = {}
+    parent = base
+    for name, offset, kind, com_x in (("knee", -lt, "shank", body.shank.com_m - ls),
+                                      ("ankle", -ls, "foot", body.foot.com_m),
+                                      ("mtp", lf, "toe", body.toe.com_m)):
+        jid = model.addJoint(parent, pin.JointModelRZ(),
+                             pin.SE3(np.eye(3), np.array([offset, 0.0, 0.0])), name)
+        model.appendBodyToJoint(jid, inertia(kind, com_x), pin.SE3.Identity())
+        ids[name] = jid
+        parent = jid
+    data = model.createData()
+    seg = [SEGMENTS.index(f"right_{k}") for k in ("thigh", "shank", "foot", "toe")]
+    ref = np.empty((pct.size, 3))
+    for k in range(pct.size):
+        th, w, al = kin.theta[k, seg], kin.omega[k, seg], kin.alpha[k, seg]
+        bq, bv, ba = planar_base_state(kin.points["hip"][k], kin.velocities["hip"][k],
+                                       kin.accelerations["hip"][k], th[0], w[0], al[0])
+        q = np.concatenate([bq, np.diff(th)])
+        v = np.concatenate([bv, np.diff(w)])
+        a = np.concatenate([ba, np.diff(al)])
+        pin.forwardKinematics(model, data, q)
+        f, c = got.force_n[k], got.cop_m[k]
+        world = pin.Force(np.array([f[0], f[1], 0.0]),
+                          np.array([0.0, 0.0, c[0] * f[1] - c[1] * f[0]]))
+        fext = [pin.Force.Zero() for _ in range(model.njoints)]
+        fext[ids["ankle"]] = data.oMi[ids["ankle"]].actInv(world)
+        tau = pin.rnea(model, data, q, v, a, fext)
+        # the base's moment about the hip is what the HAT applies to the thigh (CCW: flexor);
+        # the knee's is the thigh's on the shank (extensor), the ankle's the shank's on the foot
+        ref[k] = [-tau[2], tau[3], -tau[4]]
+    ref /= body.total_mass_kg
+    for col, joint in enumerate(("hip", "knee", "ankle")):
+        scale = np.abs(ref[:, col]).max()
+        np.testing.assert_allclose(got.moments_nm_per_kg[joint], ref[:, col], rtol=0,
+                                   atol=1e-9 * scale)
+
+
+def test_the_models_leg_motion_carries_the_measured_moments(trial, trial_comparison):
+    """Where the gap is: with the measured load on the model's own right leg, the knee moment
+    follows the published one in every phase (r >= 0.95: 1.00, 1.00, 0.96, 0.98), the model's
+    own in single support and swing (0.87, 0.94; the double supports, 0.30 and 0.69, are the
+    strict xfail's)."""
+    from orthosis_ros.core.moment_validation import model_leg_with_measured_load
+
+    body, gait = _body_and_gait(trial, **TABLE)
+    knee = trial_comparison["model"]["knee"]
+    probe = model_leg_with_measured_load(body, gait, trial, knee.percent).moments_nm_per_kg
+    ev = {k: 100 * float(v) for k, v in gait.events.items()}
+    spans = {"double 1": (0.0, ev["left_toe_off"]),
+             "single": (ev["left_toe_off"], ev["left_heel_strike"]),
+             "double 2": (ev["left_heel_strike"], ev["right_toe_off"]),
+             "swing": (ev["right_toe_off"], 100.0)}
+    model_r = {}
+    for name, (lo, hi) in spans.items():
+        m = (knee.percent >= lo - 1e-9) & (knee.percent <= hi + 1e-9)
+        assert np.corrcoef(probe["knee"][m], knee.measured_nm_per_kg[m])[0, 1] >= 0.95, name
+        model_r[name] = np.corrcoef(knee.model_nm_per_kg[m], knee.measured_nm_per_kg[m])[0, 1]
+    assert model_r["single"] >= 0.85 and model_r["swing"] >= 0.9

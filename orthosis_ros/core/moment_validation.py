@@ -28,9 +28,11 @@ from numpy.typing import NDArray
 from scipy.signal import butter, filtfilt
 
 from .analysis import analyze_gait
-from .body import BodyModel
+from .body import SEGMENTS, BodyModel
+from .dynamics import segment_inertia
 from .gait import GaitSpec
-from .kinematics import JOINTS
+from .kinematics import JOINTS, forward_kinematics
+from .rollover import evaluate_rollover
 
 __all__ = [
     "MEASURED_COLUMNS",
@@ -48,6 +50,8 @@ __all__ = [
     "trial_gait_table",
     "stride_average",
     "compare_trial",
+    "LoadedLeg",
+    "model_leg_with_measured_load",
 ]
 
 #: joint -> column of the measured table (N m/kg, lab sign)
@@ -440,3 +444,64 @@ def compare_trial(body: BodyModel, trial: LabTrial, published: Mapping[str, NDAr
         out["bottom_up"][joint] = _joint_comparison(
             joint, pct, stride_average(t, ours[joint], hs, pct), ref, stance_end, single)
     return out
+
+
+@dataclass(frozen=True)
+class LoadedLeg:
+    """The model's right leg driven by its own motion and loaded by the measured ground load.
+
+    ``moments_nm_per_kg``: joint -> (N,) lab sign (hip and knee extensor, ankle plantarflexor
+    positive); ``force_n`` (N, 2) and ``cop_m`` (N, 2): the load and the point (on the floor)
+    where it was applied, at ``percent`` of the model's cycle.
+    """
+
+    percent: NDArray[np.float64]
+    moments_nm_per_kg: dict[str, NDArray[np.float64]]
+    force_n: NDArray[np.float64]
+    cop_m: NDArray[np.float64]
+
+
+def model_leg_with_measured_load(body: BodyModel, gait: GaitSpec, trial: LabTrial,
+                                 percent: NDArray, cutoff_hz: float = 6.0,
+                                 threshold_n: float = CONTACT_THRESHOLD_N) -> LoadedLeg:
+    """Newton-Euler from the foot up on the *model's* right leg (its segments, their motion in
+    the gait) with the *measured* right-foot load: a diagnosis of a model-measurement gap.
+
+    Where these moments lie on the measured ones, the model's leg kinematics and segments are
+    right and what differs is the ground load the model infers from the whole body's motion.
+    The load is the trial's stride average at ``percent``; its centre of pressure is put as far
+    ahead of the model's ankle as the measured one is ahead of the ankle marker (0 where the
+    vertical load is below ``threshold_n``). Moments as in :func:`bottom_up_moments`, with the
+    model's toe, foot, shank and thigh.
+    """
+    pct = np.asarray(percent, dtype=float)
+    t_model = pct / 100.0 * gait.cycle_time_s
+    g, _ = evaluate_rollover(body, gait, t_model)
+    kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
+    t = trial.time_s
+    hs, _ = trial_events(trial, threshold_n)
+    load, _, _ = filtered_derivatives(t, trial.load, cutoff_hz)
+    ankle, _, _ = filtered_derivatives(t, trial.markers["ankle"], cutoff_hz)
+    on = load[:, 1] > threshold_n
+    ahead = np.where(on, load[:, 2] / np.where(on, load[:, 1], 1.0) - ankle[:, 0], 0.0)
+    force = np.stack([stride_average(t, load[:, k], hs, pct) for k in range(2)], axis=1)
+    force[force[:, 1] < threshold_n] = 0.0
+    cop = np.stack([kin.points["right_ankle"][:, 0] + stride_average(t, ahead, hs, pct),
+                    np.zeros(pct.size)], axis=1)
+    m, inertia = segment_inertia(body)
+    grav = np.array([0.0, -body.gravity_m_s2])
+    pos, _, acc = kin.com()
+    distal = {"ankle": ("right_ankle", ("right_toe", "right_foot")),
+              "knee": ("right_knee", ("right_toe", "right_foot", "right_shank")),
+              "hip": ("hip", ("right_toe", "right_foot", "right_shank", "right_thigh"))}
+    sign = {"hip": -1.0, "knee": 1.0, "ankle": -1.0}  # CCW on the distal part -> lab sign
+    out = {}
+    for joint, (point, segs) in distal.items():
+        J = kin.points[point]
+        mj = -_cross(cop - J, force)
+        for name in segs:
+            i = SEGMENTS.index(name)
+            mj = (mj + _cross(pos[:, i] - J, m[i] * (acc[:, i] - grav))
+                  + inertia[i] * kin.alpha[:, i])
+        out[joint] = sign[joint] * mj / body.total_mass_kg
+    return LoadedLeg(pct, out, force, cop)
