@@ -158,6 +158,38 @@ def top_down_from_markers(trial, pct):
     return stride_average(tt, -total / M, hs, pct)
 
 
+def belt_probe(body, gait, trial, published, pct, window=(14.0, 40.0)):
+    """Probe: the model's stance foot riding the treadmill belt. The belt's speed under the flat
+    right foot (the mean of its heel and RMT5 markers' velocities, treadmill frame) is not
+    constant; the model's floor is inertial. Adds the belt's measured acceleration, within
+    ``window`` (% of the cycle, right foot flat), to every point of the model and returns the
+    foot speed at 12, 16, 20, 28 % and the knee's figures (r cycle, r single, peak error)."""
+    T = gait.cycle_time_s
+    g, kin = _model_states(body, gait, pct / 100 * T)
+    tt = trial.time_s
+    hs, _ = trial_events(trial)
+    mark = {k: filtered_derivatives(tt, trial.markers[k], 6.0) for k in ("heel", "mtp")}
+    acc = stride_average(tt, 0.5 * (mark["heel"][2][:, 0] + mark["mtp"][2][:, 0]), hs, pct)
+    vel = stride_average(tt, 0.5 * (mark["heel"][1][:, 0] + mark["mtp"][1][:, 0]), hs, pct)
+    belt = np.zeros((pct.size, 2))
+    on = (pct >= window[0]) & (pct <= window[1])
+    belt[on, 0] = acc[on]
+    arr = kin.array.copy()
+    arr[2] += belt[:, :, None]
+    kin = dataclasses.replace(kin, array=arr)
+    dyn = inverse_dynamics(body, kin, g.stance_right, g.double_support,
+                           rear_share=g.rear_share, foot_patches_x_m=g.foot_patches_x_m)
+    knee = -dyn.torque_nm[:, 2] / body.total_mass_kg  # JOINTS[2] is right_knee
+    ref = stride_average(tt, published["knee"], hs, pct)
+    ev = gait.events
+    ss = (pct >= 100 * ev["left_toe_off"]) & (pct <= 100 * ev["left_heel_strike"])
+    st = pct <= 100 * gait.stance_fraction
+    speeds = [float(-np.interp(p, pct, vel)) for p in (12.0, 16.0, 20.0, 28.0)]
+    return speeds, (float(np.corrcoef(knee, ref)[0, 1]),
+                    float(np.corrcoef(knee[ss], ref[ss])[0, 1]),
+                    float(knee[st].max() / ref[st].max() - 1.0))
+
+
 def fix_ledger(trial, published):
     """The model's knee figures as each fix of this issue's stop is added, and the trial table
     read as before (one-sided, 6 harmonics, Akima): (label, r cycle, r single, peak error)."""
@@ -277,6 +309,12 @@ def main() -> int:
           f"{total[~ds].min():.2f}.."
           f"{total[~ds].max():.2f}); the plate's right foot alone reaches "
           f"{grf_meas[:, 1].max():.2f}")
+    speeds, (r, r_ss, e) = belt_probe(body, gait, trial, published, pct)
+    print(f"   the belt under the flat right foot runs at "
+          f"{', '.join(f'{v:.2f}' for v in speeds)} m/s at 12, 16, 20, 28 % (markers); the "
+          f"model's stance foot riding its "
+          f"measured acceleration (14-40 %): knee r {r:.2f}, single support {r_ss:.2f}, peak "
+          f"{100 * e:+.0f} %")
     print("   the knee as the fixes are added (r cycle, r single support, stance peak error):")
     for label, r, r_ss, e in fix_ledger(trial, published):
         print(f"     {label:52s} {r:6.2f} {r_ss:6.2f} {100 * e:+6.0f} %")
