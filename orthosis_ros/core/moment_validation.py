@@ -13,6 +13,10 @@ Two kinds of measured data are compared:
   beside the moments the data's publisher computed (:func:`compare_trial`). The bottom-up
   moments need only the measured leg and the measured load; the model's need the whole body's
   motion, since it computes the ground reaction from it (its contact is prescribed).
+
+:func:`model_leg_with_measured_load` sits between the two: the same Newton-Euler on the model's
+own leg and its motion, loaded by the measured ground load. Where it matches the measured
+moments and the model does not, the model's kinematics are right and the load it infers is not.
 """
 
 from __future__ import annotations
