@@ -309,6 +309,17 @@ def main() -> int:
           f"{total[~ds].min():.2f}.."
           f"{total[~ds].max():.2f}); the plate's right foot alone reaches "
           f"{grf_meas[:, 1].max():.2f}")
+    # the load split: the right foot's share of the weight, plate against the model's quintic
+    share_r = np.where(g.stance_right, g.rear_share, 1.0 - g.rear_share)
+    rows = []
+    for name in ("double 1", "double 2"):
+        lo, hi = spans[name]
+        m = (pct > lo + 1e-9) & (pct < hi - 1e-9)
+        rows.append(f"{name} at " + ", ".join(
+            f"{p:.0f} % {grf_meas[i, 1]:.2f}/{share_r[i]:.2f}"
+            for i, p in zip(np.flatnonzero(m), pct[m])))
+    print("   right foot's share in double support, plate (per body weight) / model: "
+          + "; ".join(rows))
     speeds, (r, r_ss, e) = belt_probe(body, gait, trial, published, pct)
     print(f"   the belt under the flat right foot runs at "
           f"{', '.join(f'{v:.2f}' for v in speeds)} m/s at 12, 16, 20, 28 % (markers); the "
