@@ -23,7 +23,9 @@ swing): the model against the published curves, and a probe, our Newton-Euler on
 leg motion with the *measured* load (where that matches, the model's kinematics are right and
 the rest is the load it infers); a top-down knee moment from the markers alone in single support
 (what a top-down model can reach with the measured motion); the model's whole-body vertical
-reaction in double support; and the knee's figures as each fix of this stop is added.
+reaction in double support and its load split against the plate's; a probe with the model's
+stance foot riding the treadmill belt's measured acceleration; and the knee's figures as each
+fix of this stop is added.
 
 Writes docs/figures/lab_trial_moments.png.
 Run: ``.venv/bin/python benchmarks/validate_normal_gait.py [--no-figure]``.
@@ -262,7 +264,8 @@ def main() -> int:
     for j in ("hip", "knee", "ankle"):
         print(_row(f"{j}, bottom-up", res["bottom_up"][j]))
         print(_row(f"{j}, model", res["model"][j]))
-    print(f"   model: peak whole-body COM acceleration {_com_peak(body, gait):.0f} m/s^2; "
+    print(f"   model: peak whole-body COM acceleration {_com_peak(body, gait):.0f} m/s^2 (400 "
+          f"samples a cycle); "
           f"measured in single support (force plate / mass - g, 6 Hz): "
           f"{_measured_com_peak(trial):.1f} m/s^2")
     pct = res["model"]["hip"].percent
