@@ -203,7 +203,10 @@ def fix_ledger(trial, published):
             ("+ C2 cubic spline (core fix)", {}, "cubic"),
             ("+ other leg from the thigh's orientation", {"both_legs": True}, "cubic"),
             (f"+ {HARMONICS} harmonics (this report's table)", {"both_legs": True,
-                                                       "harmonics": HARMONICS}, "cubic")):
+                                                       "harmonics": HARMONICS}, "cubic"),
+            ("  the same with 10 harmonics", {"both_legs": True, "harmonics": 10}, "cubic"),
+            ("  the same with 24 (all 50 samples carry)", {"both_legs": True, "harmonics": 24},
+             "cubic")):
         gait, _ = gait_from_table(trial_gait_table(trial, **kw)[0], where=TRIAL.name)
         gait = dataclasses.replace(gait, interpolation=interp, splines={})
         c = compare_trial(body, trial, published, gait)["model"]["knee"]
