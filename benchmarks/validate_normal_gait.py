@@ -304,7 +304,7 @@ def main() -> int:
           f"{np.corrcoef(td[ss], knee[ss])[0, 1]:.3f}, RMS "
           f"{np.sqrt(np.mean((td[ss] - knee[ss]) ** 2)):.2f} N m/kg; mean offset "
           f"{off_td:+.2f} N m/kg, the model's {off_model:+.2f} (a HAT COM {100 * shift:.1f} cm "
-          f"further back would remove it: the segment table's mass distribution)")
+          f"further back, off the trochanter-to-shoulder line, would remove it)")
     g, kin = _model_states(body, gait, pct / 100 * gait.cycle_time_s)
     dyn = inverse_dynamics(body, kin, g.stance_right, g.double_support, g.front_root,
                            rear_share=g.rear_share, foot_patches_x_m=g.foot_patches_x_m)
