@@ -17,9 +17,15 @@ One measured data set nobody here wrote (see test/data/README.md for source and 
 
 Per joint: correlation over the cycle and over the measured leg's single support, the stance
 peak per kg of model and measurement and its error, against the issue's targets (knee
-correlation >= 0.85, stance peak within +-25 %). A diagnosis follows: the model's peak
-whole-body COM acceleration, and a what-if with the model body's translation low-passed at the
-lab's marker cutoff (6 Hz; not the model, a probe of where the error comes from).
+correlation >= 0.85, stance peak within +-25 %). Then the diagnosis, per phase of the right leg
+(double support after its heel strike, single support, double support before its toe-off,
+swing): the model against the published curves, and a probe, our Newton-Euler on the *model's*
+leg motion with the *measured* load (where that matches, the model's kinematics are right and
+the rest is the load it infers); a top-down knee moment from the markers alone in single support
+(what a top-down model can reach with the measured motion); the model's whole-body vertical
+reaction in double support and its load split against the plate's; a probe with the model's
+stance foot riding the treadmill belt's measured acceleration; and the knee's figures as each
+fix of this stop is added.
 
 Writes docs/figures/lab_trial_moments.png.
 Run: ``.venv/bin/python benchmarks/validate_normal_gait.py [--no-figure]``.
@@ -33,16 +39,18 @@ from pathlib import Path
 
 import numpy as np
 
-from orthosis_ros.core.anthropometry import de_leva_body
+from orthosis_ros.core.anthropometry import WINTER_2009, de_leva_body
 from orthosis_ros.core.dynamics import inverse_dynamics
-from orthosis_ros.core.gait import BaseMotion
 from orthosis_ros.core.gait_import import check_gait, gait_from_table
-from orthosis_ros.core.kinematics import JOINTS, forward_kinematics
+from orthosis_ros.core.kinematics import forward_kinematics
 from orthosis_ros.core.moment_validation import (
+    WINTER_LEG,
+    JointComparison,
     compare_trial,
     filtered_derivatives,
     load_lab_trial,
     load_published_trial_moments,
+    model_leg_with_measured_load,
     stride_average,
     trial_events,
     trial_gait_table,
@@ -57,11 +65,18 @@ TARGET_CORRELATION = 0.85
 TARGET_PEAK = 0.25
 
 
+#: Fourier harmonics kept of the trial's table: about twice the markers' 6 Hz cutoff over the
+#: 1.195 s stride (2 * 6 * 1.195 = 14.3), where their dual-pass Butterworth has already taken the
+#: data down to ~12 %, so the series adds no second low-pass (the import's default, 6, is 5.0 Hz
+#: here: its truncation rings on the foot-flat phase).
+HARMONICS = 15
+
+
 def trial_body_and_gait():
     """The trial, its publisher's moments, the de Leva body and the imported gait."""
     trial = load_lab_trial(TRIAL)
     published = load_published_trial_moments(TRIAL_MOMENTS)
-    data, info = trial_gait_table(trial)
+    data, info = trial_gait_table(trial, both_legs=True, harmonics=HARMONICS)
     body = de_leva_body(round(info["height_m"], 2), trial.body_mass_kg, "male")
     gait, issues = gait_from_table(data, where=TRIAL.name)
     return trial, published, body, gait, info, issues
@@ -81,42 +96,122 @@ HEAD = (f"  {'joint, curve':16s} {'r cycle':>8s} {'r single':>9s} {'peak curve':
         f"peak within +-{100 * TARGET_PEAK:.0f} %")
 
 
-def model_with_smoothed_translation(body, gait, cutoff_hz: float, n: int = 400):
-    """What-if probe: the model's torques with its body translation low-passed (periodic,
-    harmonics up to ``cutoff_hz``), all joint angles unchanged. Returns (t, torque_nm)."""
-    T = gait.cycle_time_s
-    t = np.arange(n) * T / n
+def phases(gait) -> dict[str, tuple[float, float]]:
+    """The right leg's phases, % of the cycle from its heel strike."""
+    ev = gait.events
+    lo, hs, to = (100 * float(ev[k]) for k in ("left_toe_off", "left_heel_strike",
+                                               "right_toe_off"))
+    return {"double 1": (0.0, lo), "single": (lo, hs), "double 2": (hs, to),
+            "swing": (to, 100.0)}
+
+
+def phase_figures(c, spans) -> dict[str, tuple[float, float]]:
+    """Per phase: correlation and RMS difference (N m/kg) of a :class:`JointComparison`."""
+    out = {}
+    for name, (lo, hi) in spans.items():
+        m = (c.percent >= lo - 1e-9) & (c.percent <= hi + 1e-9)
+        d = c.model_nm_per_kg[m] - c.measured_nm_per_kg[m]
+        out[name] = (float(np.corrcoef(c.model_nm_per_kg[m], c.measured_nm_per_kg[m])[0, 1]),
+                     float(np.sqrt(np.mean(d**2))))
+    return out
+
+
+def _model_states(body, gait, t):
     g, _ = evaluate_rollover(body, gait, t)
     kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
-    hp, hv, ha = kin.points["hip"], kin.velocities["hip"], kin.accelerations["hip"]
-    c = hv.mean(axis=0)
-    spec = np.fft.rfft(hp - c * t[:, None], axis=0)
-    k = np.arange(spec.shape[0])
-    w = 2 * np.pi * k / T
-    spec[k > cutoff_hz * T] = 0
-    pf = np.fft.irfft(spec, n, axis=0) + c * t[:, None]
-    vf = np.fft.irfft(1j * w[:, None] * spec, n, axis=0) + c
-    af = np.fft.irfft(-(w**2)[:, None] * spec, n, axis=0)
-    b = g.base
-    g = dataclasses.replace(g, root=g.root + (pf - hp), base=BaseMotion(
-        b.angle, b.rate, b.acc, b.vel + (vf - hv), b.acc_xy + (af - ha)))
-    kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
-    dyn = inverse_dynamics(body, kin, g.stance_right, g.double_support, g.front_root,
-                           rear_share=g.rear_share, foot_patches_x_m=g.foot_patches_x_m)
-    return t, dyn.torque_nm
+    return g, kin
 
 
-def _probe(body, gait, pct, ref, cutoff_hz=6.0):
-    t, tau = model_with_smoothed_translation(body, gait, cutoff_hz)
+def _cross(r, f):
+    return r[:, 0] * f[:, 1] - r[:, 1] * f[:, 0]
+
+
+def top_down_from_markers(trial, pct):
+    """Probe: the right knee's moment top-down (thigh, HAT and the other leg above it) from the
+    measured markers alone, no force plate: Winter's segments (his HAT from the trochanter to the
+    shoulder marker), the other leg the measured one half a stride later about the hip marker.
+    Valid in the right single support only. N m/kg, extensor positive, at ``pct``."""
+    tt = trial.time_s
+    M = trial.body_mass_kg
+    grav = np.array([0.0, -9.81])
+    P, A = {}, {}
+    for k, xy in trial.markers.items():
+        P[k], _, A[k] = filtered_derivatives(tt, xy, 6.0)
+    hs, _ = trial_events(trial)
+    half = float(np.mean(np.diff(tt[hs]))) / 2
+
+    def later(x):
+        return np.stack([np.interp(tt + half, tt, x[:, k]) for k in range(2)], 1)
+
+    PL = {k: P["hip"] + later(P[k] - P["hip"]) for k in ("hip", "knee", "ankle", "heel", "mtp")}
+    AL = {k: A["hip"] + later(A[k] - A["hip"]) for k in ("hip", "knee", "ankle", "heel", "mtp")}
+    hat = ("hip", "shoulder", *WINTER_2009["hat"])
+    parts = [(WINTER_LEG["thigh"], P, A), (hat, P, A)] + [
+        (WINTER_LEG[n], PL, AL) for n in ("thigh", "shank", "foot")]
+    J = P["knee"]
+    total = np.zeros(tt.size)
+    for (prox, dist, mf, com, k), Pp, Ap in parts:
+        r = Pp[dist] - Pp[prox]
+        length = float(np.mean(np.linalg.norm(r, axis=1)))
+        _, _, alpha = filtered_derivatives(tt, np.unwrap(np.arctan2(r[:, 1], r[:, 0])), 6.0)
+        c = Pp[prox] + com * r
+        a = Ap[prox] + com * (Ap[dist] - Ap[prox])
+        total += _cross(c - J, mf * M * (a - grav)) + mf * M * (k * length) ** 2 * alpha
+    return stride_average(tt, -total / M, hs, pct)
+
+
+def belt_probe(body, gait, trial, published, pct, window=(14.0, 40.0)):
+    """Probe: the model's stance foot riding the treadmill belt. The belt's speed under the flat
+    right foot (the mean of its heel and RMT5 markers' velocities, treadmill frame) is not
+    constant; the model's floor is inertial. Adds the belt's measured acceleration, within
+    ``window`` (% of the cycle, right foot flat), to every point of the model and returns the
+    foot speed at 12, 16, 20, 28 % and the knee's figures (r cycle, r single, peak error)."""
     T = gait.cycle_time_s
-    stance = pct <= 100 * gait.stance_fraction
-    out = {}
-    for j in ("hip", "knee", "ankle"):
-        m = -tau[:, JOINTS.index(f"right_{j}")] / body.total_mass_kg
-        m = np.interp(pct, np.r_[100 * t / T, 100.0], np.r_[m, m[:1]])
-        out[j] = (float(np.corrcoef(m, ref[j])[0, 1]),
-                  float(m[stance].max() / ref[j][stance].max() - 1.0))
-    return out
+    g, kin = _model_states(body, gait, pct / 100 * T)
+    tt = trial.time_s
+    hs, _ = trial_events(trial)
+    mark = {k: filtered_derivatives(tt, trial.markers[k], 6.0) for k in ("heel", "mtp")}
+    acc = stride_average(tt, 0.5 * (mark["heel"][2][:, 0] + mark["mtp"][2][:, 0]), hs, pct)
+    vel = stride_average(tt, 0.5 * (mark["heel"][1][:, 0] + mark["mtp"][1][:, 0]), hs, pct)
+    belt = np.zeros((pct.size, 2))
+    on = (pct >= window[0]) & (pct <= window[1])
+    belt[on, 0] = acc[on]
+    arr = kin.array.copy()
+    arr[2] += belt[:, :, None]
+    kin = dataclasses.replace(kin, array=arr)
+    dyn = inverse_dynamics(body, kin, g.stance_right, g.double_support,
+                           rear_share=g.rear_share, foot_patches_x_m=g.foot_patches_x_m)
+    knee = -dyn.torque_nm[:, 2] / body.total_mass_kg  # JOINTS[2] is right_knee
+    ref = stride_average(tt, published["knee"], hs, pct)
+    ev = gait.events
+    ss = (pct >= 100 * ev["left_toe_off"]) & (pct <= 100 * ev["left_heel_strike"])
+    st = pct <= 100 * gait.stance_fraction
+    speeds = [float(-np.interp(p, pct, vel)) for p in (12.0, 16.0, 20.0, 28.0)]
+    return speeds, (float(np.corrcoef(knee, ref)[0, 1]),
+                    float(np.corrcoef(knee[ss], ref[ss])[0, 1]),
+                    float(knee[st].max() / ref[st].max() - 1.0))
+
+
+def fix_ledger(trial, published):
+    """The model's knee figures as each fix of this issue's stop is added, and the trial table
+    read as before (one-sided, 6 harmonics, Akima): (label, r cycle, r single, peak error)."""
+    info = trial_gait_table(trial)[1]
+    body = de_leva_body(round(info["height_m"], 2), trial.body_mass_kg, "male")
+    rows = []
+    for label, kw, interp in (
+            ("as before: one-sided table, 6 harmonics, Akima", {}, "akima"),
+            ("+ C2 cubic spline (core fix)", {}, "cubic"),
+            ("+ other leg from the thigh's orientation", {"both_legs": True}, "cubic"),
+            (f"+ {HARMONICS} harmonics (this report's table)", {"both_legs": True,
+                                                       "harmonics": HARMONICS}, "cubic"),
+            ("  the same with 10 harmonics", {"both_legs": True, "harmonics": 10}, "cubic"),
+            ("  the same with 24 (all 50 samples carry)", {"both_legs": True, "harmonics": 24},
+             "cubic")):
+        gait, _ = gait_from_table(trial_gait_table(trial, **kw)[0], where=TRIAL.name)
+        gait = dataclasses.replace(gait, interpolation=interp, splines={})
+        c = compare_trial(body, trial, published, gait)["model"]["knee"]
+        rows.append((label, c.correlation, c.correlation_single_support, c.stance_peak_error))
+    return rows
 
 
 def _com_peak(body, gait, n: int = 400) -> float:
@@ -172,7 +267,8 @@ def main() -> int:
     for j in ("hip", "knee", "ankle"):
         print(_row(f"{j}, bottom-up", res["bottom_up"][j]))
         print(_row(f"{j}, model", res["model"][j]))
-    print(f"   model: peak whole-body COM acceleration {_com_peak(body, gait):.0f} m/s^2; "
+    print(f"   model: peak whole-body COM acceleration {_com_peak(body, gait):.0f} m/s^2 (400 "
+          f"samples a cycle); "
           f"measured in single support (force plate / mass - g, 6 Hz): "
           f"{_measured_com_peak(trial):.1f} m/s^2")
     pct = res["model"]["hip"].percent
@@ -186,10 +282,59 @@ def main() -> int:
           f"{np.corrcoef(grf_model[:, 0], grf_meas[:, 0])[0, 1]:.2f}, range "
           f"{grf_model[:, 0].min():.2f}..{grf_model[:, 0].max():.2f} vs "
           f"{grf_meas[:, 0].min():.2f}..{grf_meas[:, 0].max():.2f}")
-    ref = {j: res["model"][j].measured_nm_per_kg for j in ("hip", "knee", "ankle")}
-    probe = _probe(body, gait, res["model"]["hip"].percent, ref)
-    print("   what-if, the model body's translation low-passed at 6 Hz: " + ", ".join(
-        f"{j} r {r:.2f} peak {100 * e:+.0f} %" for j, (r, e) in probe.items()))
+    spans = phases(gait)
+    print("   per phase of the right leg (% of the cycle): r / RMS difference (N m/kg)")
+    print("  " + " " * 26 + "".join(f"{k} {lo:.0f}-{hi:.0f}".rjust(19)
+                                    for k, (lo, hi) in spans.items()))
+    mk = model_leg_with_measured_load(body, gait, trial, pct).moments_nm_per_kg
+    for j in ("hip", "knee", "ankle"):
+        c = res["model"][j]
+        probe = JointComparison(j, pct, mk[j], c.measured_nm_per_kg, 0.0, 0.0, 0.0, 0.0)
+        for label, curve in (("model", c), ("model kin., measured load", probe)):
+            f = phase_figures(curve, spans)
+            print(f"  {j:5s} {label:26s}" + "".join(
+                f"{f[k][0]:10.2f} / {f[k][1]:5.2f}" for k in spans))
+    ss = (pct >= spans["single"][0]) & (pct <= spans["single"][1])
+    td = top_down_from_markers(trial, pct)
+    knee = res["model"]["knee"].measured_nm_per_kg
+    off_model = float(np.mean(res["model"]["knee"].model_nm_per_kg[ss] - knee[ss]))
+    off_td = float(np.mean(td[ss] - knee[ss]))
+    shift = -off_td * trial.body_mass_kg / (body.hat.mass_kg * body.gravity_m_s2)
+    print(f"   top-down from the markers alone (no plate), right single support: knee r "
+          f"{np.corrcoef(td[ss], knee[ss])[0, 1]:.3f}, RMS "
+          f"{np.sqrt(np.mean((td[ss] - knee[ss]) ** 2)):.2f} N m/kg; mean offset "
+          f"{off_td:+.2f} N m/kg, the model's {off_model:+.2f} (a HAT COM {100 * shift:.1f} cm "
+          f"further back, off the trochanter-to-shoulder line, would remove it)")
+    g, kin = _model_states(body, gait, pct / 100 * gait.cycle_time_s)
+    dyn = inverse_dynamics(body, kin, g.stance_right, g.double_support, g.front_root,
+                           rear_share=g.rear_share, foot_patches_x_m=g.foot_patches_x_m)
+    total = dyn.grf_n[:, 1] / (body.total_mass_kg * body.gravity_m_s2)
+    ds = g.double_support
+    print(f"   model's whole-body vertical ground reaction in double support: "
+          f"{total[ds].min():.2f}..{total[ds].max():.2f} body weights (single support "
+          f"{total[~ds].min():.2f}.."
+          f"{total[~ds].max():.2f}); the plate's right foot alone reaches "
+          f"{grf_meas[:, 1].max():.2f}")
+    # the load split: the right foot's share of the weight, plate against the model's quintic
+    share_r = np.where(g.stance_right, g.rear_share, 1.0 - g.rear_share)
+    rows = []
+    for name in ("double 1", "double 2"):
+        lo, hi = spans[name]
+        m = (pct > lo + 1e-9) & (pct < hi - 1e-9)
+        rows.append(f"{name} at " + ", ".join(
+            f"{p:.0f} % {grf_meas[i, 1]:.2f}/{share_r[i]:.2f}"
+            for i, p in zip(np.flatnonzero(m), pct[m])))
+    print("   right foot's share in double support, plate (per body weight) / model: "
+          + "; ".join(rows))
+    speeds, (r, r_ss, e) = belt_probe(body, gait, trial, published, pct)
+    print(f"   the belt under the flat right foot runs at "
+          f"{', '.join(f'{v:.2f}' for v in speeds)} m/s at 12, 16, 20, 28 % (markers); the "
+          f"model's stance foot riding its "
+          f"measured acceleration (14-40 %): knee r {r:.2f}, single support {r_ss:.2f}, peak "
+          f"{100 * e:+.0f} %")
+    print("   the knee as the fixes are added (r cycle, r single support, stance peak error):")
+    for label, r, r_ss, e in fix_ledger(trial, published):
+        print(f"     {label:52s} {r:6.2f} {r_ss:6.2f} {100 * e:+6.0f} %")
     for issue in [*issues, *check_gait(body, gait)]:
         print(f"   {issue}")
 
@@ -216,6 +361,7 @@ def main() -> int:
             ax.plot(b.percent, b.model_nm_per_kg, "C2--", lw=1.5,
                     label="our bottom-up, measured GRF")
             ax.plot(c.percent, c.model_nm_per_kg, "C0-", lw=1, label="model, prescribed contact")
+            ax.plot(pct, mk[joint], "C1:", lw=1.5, label="model kinematics, measured load")
             ax.axvline(100 * gait.stance_fraction, color="0.6", lw=0.8)
             lo = min(c.measured_nm_per_kg.min(), -0.5) - 0.5
             hi = max(c.measured_nm_per_kg.max(), 0.5) + 0.8

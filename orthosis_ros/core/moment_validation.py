@@ -13,6 +13,10 @@ Two kinds of measured data are compared:
   beside the moments the data's publisher computed (:func:`compare_trial`). The bottom-up
   moments need only the measured leg and the measured load; the model's need the whole body's
   motion, since it computes the ground reaction from it (its contact is prescribed).
+
+:func:`model_leg_with_measured_load` sits between the two: the same Newton-Euler on the model's
+own leg and its motion, loaded by the measured ground load. Where it matches the measured
+moments and the model does not, the model's kinematics are right and the load it infers is not.
 """
 
 from __future__ import annotations
@@ -28,9 +32,11 @@ from numpy.typing import NDArray
 from scipy.signal import butter, filtfilt
 
 from .analysis import analyze_gait
-from .body import BodyModel
+from .body import SEGMENTS, BodyModel
+from .dynamics import segment_inertia
 from .gait import GaitSpec
-from .kinematics import JOINTS
+from .kinematics import JOINTS, forward_kinematics
+from .rollover import evaluate_rollover
 
 __all__ = [
     "MEASURED_COLUMNS",
@@ -48,6 +54,8 @@ __all__ = [
     "trial_gait_table",
     "stride_average",
     "compare_trial",
+    "LoadedLeg",
+    "model_leg_with_measured_load",
 ]
 
 #: joint -> column of the measured table (N m/kg, lab sign)
@@ -315,7 +323,8 @@ def stride_average(t: NDArray, x: NDArray, heel_strikes: NDArray, percent: NDArr
     return np.mean(curves, axis=0)
 
 
-def trial_gait_table(trial: LabTrial, percent: NDArray | None = None, cutoff_hz: float = 6.0
+def trial_gait_table(trial: LabTrial, percent: NDArray | None = None, cutoff_hz: float = 6.0,
+                     *, both_legs: bool = False, harmonics: int | None = None
                      ) -> tuple[dict[str, Any], dict[str, float]]:
     """A normalised gait table (for :func:`.gait_import.gait_from_table`) of the trial's mean
     stride, and what was measured for it.
@@ -327,6 +336,16 @@ def trial_gait_table(trial: LabTrial, percent: NDArray | None = None, cutoff_hz:
     speed in mid-stance) times the cycle time. Info: ``cycle_time_s``, ``stance_percent``,
     ``stride_length_m``, ``leg_length_m`` (hip to knee to ankle marker), ``height_m`` (from it by
     Winter's proportions: greater trochanter 0.530 H, ankle 0.039 H above the floor).
+
+    ``both_legs``: write ``right_``/``left_`` columns in which the other leg takes the measured
+    thigh's *orientation* half a cycle later (its hip angle is that thigh angle plus the trunk's
+    lean at the time), instead of the measured hip angle half a cycle later (the default, the
+    one-sided table of test/data). The trunk line here runs from the shoulder to the greater
+    trochanter marker, which rides on the femur: it swings with the thigh at the stride
+    frequency (2.9 deg on the trial), and mirroring the hip angle relative to it tilts the other
+    thigh by twice that swing, so the other foot lands 35 mm into the floor. ``harmonics``: put
+    that many Fourier harmonics into the table (:func:`.gait_import.gait_from_table`'s low-pass;
+    ``None`` leaves its default).
     """
     pct = np.linspace(0.0, 100.0, 51) if percent is None else np.asarray(percent, float)
     t = trial.time_s
@@ -363,6 +382,22 @@ def trial_gait_table(trial: LabTrial, percent: NDArray | None = None, cutoff_hz:
         "pelvis_tilt_offset_deg": 0.0,
         "samples": {"percent": pct.tolist(), **{k: v.tolist() for k, v in table.items()}},
     }
+    if harmonics is not None:
+        data["harmonics"] = int(harmonics)
+    if both_legs:
+        half = np.mod(pct - 50.0, 100.0)
+        thigh_deg = np.degrees(stride_average(t, thigh, hs, half))
+        cols: dict[str, Any] = {"percent": pct.tolist(),
+                                "pelvis_tilt_deg": table["pelvis_tilt_deg"].tolist()}
+        for k in ("hip_flexion_deg", "knee_flexion_deg", "ankle_dorsiflexion_deg"):
+            cols[f"right_{k}"] = table[k].tolist()
+            cols[f"left_{k}"] = np.degrees(stride_average(t, angles[k], hs, half)).tolist()
+        cols["left_hip_flexion_deg"] = (thigh_deg + table["pelvis_tilt_deg"]).tolist()
+        data["samples"] = cols
+        del data["stance_percent"]
+        data["events_percent"] = {"left_toe_off": 100.0 * stance - 50.0,
+                                  "left_heel_strike": 50.0,
+                                  "right_toe_off": 100.0 * stance}
     info = {"cycle_time_s": T, "stance_percent": 100.0 * stance, "stride_length_m": belt * T,
             "leg_length_m": leg, "height_m": leg / (0.530 - 0.039)}
     return data, info
@@ -413,3 +448,64 @@ def compare_trial(body: BodyModel, trial: LabTrial, published: Mapping[str, NDAr
         out["bottom_up"][joint] = _joint_comparison(
             joint, pct, stride_average(t, ours[joint], hs, pct), ref, stance_end, single)
     return out
+
+
+@dataclass(frozen=True)
+class LoadedLeg:
+    """The model's right leg driven by its own motion and loaded by the measured ground load.
+
+    ``moments_nm_per_kg``: joint -> (N,) lab sign (hip and knee extensor, ankle plantarflexor
+    positive); ``force_n`` (N, 2) and ``cop_m`` (N, 2): the load and the point (on the floor)
+    where it was applied, at ``percent`` of the model's cycle.
+    """
+
+    percent: NDArray[np.float64]
+    moments_nm_per_kg: dict[str, NDArray[np.float64]]
+    force_n: NDArray[np.float64]
+    cop_m: NDArray[np.float64]
+
+
+def model_leg_with_measured_load(body: BodyModel, gait: GaitSpec, trial: LabTrial,
+                                 percent: NDArray, cutoff_hz: float = 6.0,
+                                 threshold_n: float = CONTACT_THRESHOLD_N) -> LoadedLeg:
+    """Newton-Euler from the foot up on the *model's* right leg (its segments, their motion in
+    the gait) with the *measured* right-foot load: a diagnosis of a model-measurement gap.
+
+    Where these moments lie on the measured ones, the model's leg kinematics and segments are
+    right and what differs is the ground load the model infers from the whole body's motion.
+    The load is the trial's stride average at ``percent``; its centre of pressure is put as far
+    ahead of the model's ankle as the measured one is ahead of the ankle marker (0 where the
+    vertical load is below ``threshold_n``). Moments as in :func:`bottom_up_moments`, with the
+    model's toe, foot, shank and thigh.
+    """
+    pct = np.asarray(percent, dtype=float)
+    t_model = pct / 100.0 * gait.cycle_time_s
+    g, _ = evaluate_rollover(body, gait, t_model)
+    kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
+    t = trial.time_s
+    hs, _ = trial_events(trial, threshold_n)
+    load, _, _ = filtered_derivatives(t, trial.load, cutoff_hz)
+    ankle, _, _ = filtered_derivatives(t, trial.markers["ankle"], cutoff_hz)
+    on = load[:, 1] > threshold_n
+    ahead = np.where(on, load[:, 2] / np.where(on, load[:, 1], 1.0) - ankle[:, 0], 0.0)
+    force = np.stack([stride_average(t, load[:, k], hs, pct) for k in range(2)], axis=1)
+    force[force[:, 1] < threshold_n] = 0.0
+    cop = np.stack([kin.points["right_ankle"][:, 0] + stride_average(t, ahead, hs, pct),
+                    np.zeros(pct.size)], axis=1)
+    m, inertia = segment_inertia(body)
+    grav = np.array([0.0, -body.gravity_m_s2])
+    pos, _, acc = kin.com()
+    distal = {"ankle": ("right_ankle", ("right_toe", "right_foot")),
+              "knee": ("right_knee", ("right_toe", "right_foot", "right_shank")),
+              "hip": ("hip", ("right_toe", "right_foot", "right_shank", "right_thigh"))}
+    sign = {"hip": -1.0, "knee": 1.0, "ankle": -1.0}  # CCW on the distal part -> lab sign
+    out = {}
+    for joint, (point, segs) in distal.items():
+        J = kin.points[point]
+        mj = -_cross(cop - J, force)
+        for name in segs:
+            i = SEGMENTS.index(name)
+            mj = (mj + _cross(pos[:, i] - J, m[i] * (acc[:, i] - grav))
+                  + inertia[i] * kin.alpha[:, i])
+        out[joint] = sign[joint] * mj / body.total_mass_kg
+    return LoadedLeg(pct, out, force, cop)
