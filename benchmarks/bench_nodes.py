@@ -184,7 +184,7 @@ def floor_classes(rate_hz: float):
 
 
 def node_overrides(rate_hz: float) -> dict[str, dict]:
-    from orthosis_ros.commands.bringup import overrides
+    from orthosis_ros.commands.bringup_config import overrides
     return overrides(Namespace(rate_hz=rate_hz, cycle_time_s=8.0, cycles=0, assist_level=1.0))
 
 
@@ -349,7 +349,7 @@ def _start_gait(node, executor) -> None:
 
 
 def make_executor(kind: str):
-    from orthosis_ros.commands.bringup import make_executor as bringup_executor
+    from orthosis_ros.ros.run_session import make_executor as bringup_executor
     return bringup_executor(kind)
 
 
@@ -548,7 +548,8 @@ def run_loop(mode: str, rate_hz: float, seconds: float, executor_kind: str = "si
 
     import rclpy
 
-    from orthosis_ros.commands.bringup import RECORD_TOPICS, loop_params_file
+    from orthosis_ros.commands.bringup_config import loop_params_file
+    from orthosis_ros.ros.run_graph import RECORD_TOPICS
     from orthosis_ros.nodes.control_loop import LOOP_THREAD_NAME
     from orthosis_ros.recording.bag import BagReader
     kids = Children()

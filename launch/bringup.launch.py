@@ -18,7 +18,7 @@ once) when the driver is active. Each step happens once: a later deactivation is
 
 Before any node, :func:`check_configuration` (an OpaqueFunction, once the arguments are
 known) checks the params file and the arguments against the nodes' ParamSpec tables, as
-``orthosis bringup`` does (``orthosis_ros.commands.bringup.check_launch_arguments``): a bad
+``orthosis bringup`` does (``orthosis_ros.commands.bringup_config.check_launch_arguments``): a bad
 one is one line on stderr and exit status 2, no node started. It also sets the Fast DDS
 loopback profile (``config/fastdds_loopback.xml``, :mod:`orthosis_ros.ros.transport`) for
 every node process, unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` names a profile of your own.
@@ -60,7 +60,7 @@ def check_configuration(context, *_args, **_kwargs):
     A bad configuration prints one line and ends launch with exit status 2 at once: nothing
     has been started yet, and launch itself would turn an exception into status 1.
     """
-    from orthosis_ros.commands.bringup import check_launch_arguments
+    from orthosis_ros.commands.bringup_config import check_launch_arguments
     from orthosis_ros.ros.param_file import EXIT_STATUS, ConfigError
     from orthosis_ros.ros.transport import loopback_environment
 

@@ -91,9 +91,9 @@ def test_the_default_run_follows_a_cadence_step(env):
 def test_the_paper_clock_is_one_option(env):
     """``--paper-clock``: the paper's fixed playback, no wearer and no estimator (no phase
     line in the summary), and it cannot be combined with an estimator."""
-    from orthosis_ros.commands import bringup
+    from orthosis_ros.commands import bringup, bringup_config
     ns = bringup.build_parser().parse_args(['--paper-clock'])
-    ov = bringup.overrides(ns)
+    ov = bringup_config.overrides(ns)
     assert ov['gait_phase']['estimator'] == 'clock' and ov['sim_driver']['wearer'] is False
     assert ov['dynamics']['phase_source'] == 'table'
     assert ov['safety_monitor']['min_phase_confidence'] == 0.0
@@ -114,6 +114,6 @@ def test_bad_cadence_schedule_is_one_line(env):
 
 
 def test_estimator_choices_match_the_control_layer():
-    from orthosis_ros.commands.bringup import ESTIMATOR_CHOICES
+    from orthosis_ros.commands.bringup_config import ESTIMATOR_CHOICES
     from orthosis_ros.control.phase import ESTIMATORS
     assert ESTIMATOR_CHOICES == ESTIMATORS

@@ -14,7 +14,7 @@ pytest.importorskip('rclpy')
 from rosbags.rosbag2 import Reader  # noqa: E402
 from rosbags.typesys import get_typestore, Stores  # noqa: E402
 
-from orthosis_ros.commands.bringup import RECORD_TOPICS, RECORDED_INPUTS  # noqa: E402
+from orthosis_ros.ros.run_graph import RECORD_TOPICS, RECORDED_INPUTS  # noqa: E402
 from orthosis_ros.recording import bag  # noqa: E402
 from orthosis_ros.ros.cdr import cdr_size  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
@@ -104,7 +104,7 @@ def test_start_waits_for_the_dynamics_joint_states_only_when_it_subscribes(dynam
                                                                           driver_needs):
     """Hand count: joint_states goes to the safety monitor and, with feedback, the dynamics
     node; the driver's publisher must be matched to exactly those before the gait starts."""
-    from orthosis_ros.commands.bringup import required_matches, unmatched
+    from orthosis_ros.ros.run_graph import required_matches, unmatched
     reported = {} if dynamics_sub is None else {'dynamics': {'pub': {}, 'sub': dynamics_sub}}
     req = required_matches((), reported)
     assert req['sim_driver']['pub']['/joint_states'] == driver_needs

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from orthosis_ros.commands.bringup import RunSummary
+from orthosis_ros.control.run_summary import RunSummary
 
 
 def _batch(refs, meas, outputs, dbm, states, expected):

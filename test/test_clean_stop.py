@@ -18,7 +18,7 @@ import time
 
 import pytest
 
-from orthosis_ros.commands import bringup
+from orthosis_ros.ros import run_session
 from test_loopback_transport import sockets_of
 
 BAD = ("Exception in", "Traceback", "KeyboardInterrupt", "malloc", "Segmentation", "corrupt")
@@ -68,5 +68,5 @@ class _Recorded:
 
 def test_bringup_shuts_the_executor_down_before_destroying_nodes():
     log = []
-    bringup._tear_down(_Recorded(log, "executor"), [_Recorded(log, "a"), _Recorded(log, "b")])
+    run_session.tear_down(_Recorded(log, "executor"), [_Recorded(log, "a"), _Recorded(log, "b")])
     assert log == [("shutdown", "executor"), ("destroy", "a"), ("destroy", "b")]

@@ -19,10 +19,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from orthosis_ros.commands import bringup
+from orthosis_ros.commands import bringup, bringup_config
 from orthosis_ros.ros.param_file import ConfigError
 
-PARAMS = Path(bringup.default_params_file())
+PARAMS = Path(bringup_config.default_params_file())
 BIN = Path(sys.executable).parent
 
 #: the line of ``patient_share`` in the shipped file (1-based), where the syntax error is made
@@ -126,8 +126,8 @@ def test_multi_mode_refuses_before_spawning_or_initialising(tmp_path, monkeypatc
 ])
 def test_bad_options_too(argv, words):
     with pytest.raises(ConfigError) as err:
-        bringup.check_configuration(str(PARAMS),
-                                    bringup.overrides(bringup.build_parser().parse_args(argv)))
+        bringup_config.check_configuration(
+            str(PARAMS), bringup_config.overrides(bringup.build_parser().parse_args(argv)))
     for w in words:
         assert w in str(err.value)
 

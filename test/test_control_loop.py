@@ -376,7 +376,7 @@ def _clean_ticks(msgs) -> int:
 
 
 def test_bringup_loop_equals_single_tick_by_tick_and_records_the_same_topics(env, tmp_path):
-    from orthosis_ros.commands.bringup import RECORD_TOPICS, RECORDED_INPUTS
+    from orthosis_ros.ros.run_graph import RECORD_TOPICS, RECORDED_INPUTS
     # the single mode's driver (issue 15) steps its plant on its own clock when a reference
     # is more than 1.5 periods late (a joint_states at a stamp of no tick): the wearer's time
     # goes on, which the loop, the clock itself, never needs. From such a step on the run is
@@ -574,20 +574,20 @@ def test_a_control_loop_section_is_checked_against_the_loops_table(tmp_path):
     so): they are checked against the loop's SPECS, in any mode, as the nodes' are."""
     import yaml
 
-    from orthosis_ros.commands import bringup
+    from orthosis_ros.commands import bringup, bringup_config
     from orthosis_ros.ros.param_file import ConfigError
     params = yaml.safe_load((REPO_ROOT / "config" / "controller.yaml").read_text())
     params["control_loop"] = {"ros__parameters": {"overrun_fault_periods": 20,
                                                   "gait_phase": {"cycles": 3}}}
     good = tmp_path / "good.yaml"
     good.write_text(yaml.safe_dump(params))
-    ov = bringup.overrides(bringup.build_parser().parse_args(["--mode", "loop"]))
-    values = bringup.check_configuration(str(good), ov)
+    ov = bringup_config.overrides(bringup.build_parser().parse_args(["--mode", "loop"]))
+    values = bringup_config.check_configuration(str(good), ov)
     assert values["control_loop"]["overrun_fault_periods"] == 20
     assert values["control_loop"]["gait_phase.cycles"] == 3
-    assert "control_loop" not in bringup.check_configuration(  # no section: not imported
+    assert "control_loop" not in bringup_config.check_configuration(  # no section: not imported
         str(REPO_ROOT / "config" / "controller.yaml"), ov)
-    out = bringup.loop_params_file(str(good), ov, str(tmp_path / "loop.yaml"))
+    out = bringup_config.loop_params_file(str(good), ov, str(tmp_path / "loop.yaml"))
     loop = yaml.safe_load(Path(out).read_text())["control_loop"]["ros__parameters"]
     assert loop["overrun_fault_periods"] == 20
     assert loop["gait_phase"]["cycles"] == 3 and loop["gait_phase"]["autostart"] is False
@@ -596,7 +596,7 @@ def test_a_control_loop_section_is_checked_against_the_loops_table(tmp_path):
     bad.write_text(yaml.safe_dump(params))
     with pytest.raises(ConfigError, match="control_loop.overrun_fault_periods: 5000 is "
                                           "outside the range"):
-        bringup.check_configuration(str(bad), ov)
+        bringup_config.check_configuration(str(bad), ov)
 
 
 def _spin_until(executor, pred, timeout_s):
@@ -694,11 +694,11 @@ def _loop_process(tmp_path, env, **extra):
     """The control_loop node in its own process (100 Hz, the gait started by the caller)."""
     from argparse import Namespace
 
-    from orthosis_ros.commands import bringup
-    ov = bringup.overrides(Namespace(rate_hz=100.0, cycle_time_s=8.0, cycles=0,
-                                     assist_level=1.0, mode="loop"))
-    path = bringup.loop_params_file(str(REPO_ROOT / "config" / "controller.yaml"), ov,
-                                    str(tmp_path / "control_loop.yaml"))
+    from orthosis_ros.commands import bringup_config
+    ov = bringup_config.overrides(Namespace(rate_hz=100.0, cycle_time_s=8.0, cycles=0,
+                                            assist_level=1.0, mode="loop"))
+    path = bringup_config.loop_params_file(str(REPO_ROOT / "config" / "controller.yaml"), ov,
+                                           str(tmp_path / "control_loop.yaml"))
     args = [a for k, v in extra.items() for a in ("-p", f"{k}:={v}")]
     return subprocess.Popen([sys.executable, "-m", "orthosis_ros.nodes.control_loop",
                              "--ros-args", "--params-file", path, *args], env=env,
@@ -849,19 +849,19 @@ def test_a_foreign_command_publisher_cannot_reach_the_loops_drives(tmp_path, env
 def test_bringup_takes_2_khz_in_loop_mode_and_refuses_it_with_the_reason_elsewhere():
     from argparse import Namespace
 
-    from orthosis_ros.commands import bringup
+    from orthosis_ros.commands import bringup_config
     from orthosis_ros.ros.param_file import ConfigError
-    ov = bringup.overrides(Namespace(rate_hz=2000.0, cycle_time_s=8.0, cycles=1,
-                                     assist_level=1.0))
-    params = bringup.default_params_file()
-    values = bringup.check_configuration(params, ov, "loop")
+    ov = bringup_config.overrides(Namespace(rate_hz=2000.0, cycle_time_s=8.0, cycles=1,
+                                            assist_level=1.0))
+    params = bringup_config.default_params_file()
+    values = bringup_config.check_configuration(params, ov, "loop")
     assert values["gait_phase"]["rate_hz"] == 2000.0
     for mode in ("single", "multi"):
         with pytest.raises(ConfigError) as err:
-            bringup.check_configuration(params, ov, mode)
+            bringup_config.check_configuration(params, ov, mode)
         text = str(err.value)
         assert "\n" not in text and "1000.0]" in text and "--mode loop" in text, text
-    ov = bringup.overrides(Namespace(rate_hz=2500.0, cycle_time_s=8.0, cycles=1,
-                                     assist_level=1.0))
+    ov = bringup_config.overrides(Namespace(rate_hz=2500.0, cycle_time_s=8.0, cycles=1,
+                                            assist_level=1.0))
     with pytest.raises(ConfigError, match="2000"):  # the loop's own range
-        bringup.check_configuration(params, ov, "loop")
+        bringup_config.check_configuration(params, ov, "loop")

@@ -30,7 +30,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from orthosis_ros.commands.bringup import NODE_MODULES, stop_process_groups  # noqa: E402
+from orthosis_ros.ros.run_graph import NODE_MODULES  # noqa: E402
+from orthosis_ros.ros.run_session import stop_process_groups  # noqa: E402
 from orthosis_ros.control.driver_guard import GuardMode, stale_limit_s  # noqa: E402
 from orthosis_ros.control.safety import SafetyLimits, SafetyLogic  # noqa: E402
 from orthosis_ros.ros.heartbeat import state_text  # noqa: E402

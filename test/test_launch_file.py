@@ -23,7 +23,8 @@ import time
 import pytest
 import yaml
 
-from orthosis_ros.commands import bringup
+from orthosis_ros.commands import bringup, bringup_config
+from orthosis_ros.ros import run_graph, run_session
 from orthosis_ros.ros.spin import EXECUTOR_ENV, EXECUTORS
 from test_install_layout import _console_scripts
 from test_packaging import (PACKAGE_NAME, REPO_ROOT, ROSDEP_KEY_BY_IMPORT,  # noqa: F401
@@ -241,7 +242,7 @@ def test_it_starts_the_nodes_bringup_starts(launch_file, setup_kwargs):
     modules = _entry_modules(setup_kwargs)
     started = {name: modules[launch_file.literal(_kw(call, 'executable'))]
                for name, (_, call) in launch_file.nodes.items()}
-    assert started == bringup.NODE_MODULES
+    assert started == run_graph.NODE_MODULES
 
 
 def test_node_names_are_the_params_file_keys_and_the_node_classes_names(launch_file,
@@ -273,7 +274,7 @@ def test_params_file_is_the_installed_controller_yaml(launch_file, setup_kwargs)
     installed = dict(setup_kwargs['data_files'])[os.path.join('share', PACKAGE_NAME,
                                                               relative.parent)]
     assert str(relative) in installed
-    assert Path(bringup.default_params_file()) == REPO_ROOT / relative
+    assert Path(bringup_config.default_params_file()) == REPO_ROOT / relative
     args = launch_file.default_arguments()
     for name in launch_file.nodes:
         files, _ = launch_file.parameters(name, args)
@@ -301,7 +302,7 @@ def test_launch_arguments_are_bringups_options_with_its_defaults(launch_file, mo
     for name in ('estimator', 'cadence_schedule', 'stride_cv', 'min_phase_confidence'):
         assert defaults[name] == str(getattr(ns, name)), name
     assert launch_file.literal(_kw(launch_file.arguments['estimator'], 'choices')) \
-        == list(bringup.ESTIMATOR_CHOICES)
+        == list(bringup_config.ESTIMATOR_CHOICES)
     assert launch_file.literal(_kw(launch_file.arguments['executor'], 'choices')) \
         == list(EXECUTORS) == list(options['executor'].choices)
     # bringup: $ORTHOSIS_EXECUTOR, when set, wins over its default, as here
@@ -327,7 +328,7 @@ def test_node_parameters_are_bringups_overrides(launch_file, argv):
     args = {name: str(getattr(ns, name)) for name in launch_file.arguments
             if name not in ('params_file', 'executor')}
     args['params_file'] = str(PARAMS_FILE)
-    expected = bringup.overrides(ns)
+    expected = bringup_config.overrides(ns)
     assert set(launch_file.nodes) == set(expected)
     for name in expected:
         _, params = launch_file.parameters(name, args)
@@ -557,7 +558,7 @@ def test_nodes_take_the_launch_transitions(launch_file, leased_domain, tmp_path)
             # launch_ros hands a Node's parameter dict over as a params file of its own
             overrides = tmp_path / f'{name}.yaml'
             overrides.write_text(yaml.safe_dump({f'/{name}': {'ros__parameters': params}}))
-            cmd = [sys.executable, '-m', bringup.NODE_MODULES[name], '--ros-args',
+            cmd = [sys.executable, '-m', run_graph.NODE_MODULES[name], '--ros-args',
                    '-r', f'__node:={name}']
             for f in [*files, overrides]:
                 cmd += ['--params-file', str(f)]
@@ -590,7 +591,7 @@ def test_nodes_take_the_launch_transitions(launch_file, leased_domain, tmp_path)
                          resend_s=2.0)
             assert state.current_state.label == 'active', (name, output(name))
     finally:
-        bringup.stop_process_groups(list(procs.values()))
+        run_session.stop_process_groups(list(procs.values()))
         node.destroy_node()
         rclpy.try_shutdown()
 
@@ -679,12 +680,13 @@ def test_check_configuration_refuses_with_one_line_and_status_2(launch_file, tmp
 def test_check_launch_arguments_is_bringups_check(launch_file):
     """The launch file's values go through the same tables as bringup's options."""
     args = launch_file.default_arguments()
-    values = bringup.check_launch_arguments(args['params_file'], args['cycles'],
-                                            args['rate_hz'], args['cycle_time_s'],
-                                            args['assist_level'], args['estimator'],
-                                            args['cadence_schedule'], args['stride_cv'],
-                                            args['min_phase_confidence'])
+    values = bringup_config.check_launch_arguments(args['params_file'], args['cycles'],
+                                                   args['rate_hz'], args['cycle_time_s'],
+                                                   args['assist_level'], args['estimator'],
+                                                   args['cadence_schedule'], args['stride_cv'],
+                                                   args['min_phase_confidence'])
     ns = bringup.build_parser().parse_args([])
-    assert values == bringup.check_configuration(str(PARAMS_FILE), bringup.overrides(ns))
+    assert values == bringup_config.check_configuration(str(PARAMS_FILE),
+                                                        bringup_config.overrides(ns))
     assert values['sim_driver']['patient_share'] == 0.0
     assert values['gait_phase']['cycles'] == 2

@@ -20,8 +20,9 @@ pytest.importorskip('rclpy')
 from rosbags.rosbag2 import Reader  # noqa: E402
 from rosbags.typesys import get_typestore, Stores  # noqa: E402
 
-from orthosis_ros.commands.bringup import (RECORD_TOPICS, check_namespace,  # noqa: E402
-                                           with_namespace, without_namespace)
+from orthosis_ros.commands.bringup_config import check_namespace  # noqa: E402
+from orthosis_ros.ros.run_graph import (RECORD_TOPICS, with_namespace,  # noqa: E402
+                                        without_namespace)
 from orthosis_ros.ros import topics  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]

@@ -39,7 +39,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
-from orthosis_ros.commands.bringup import stop_process_groups  # noqa: E402
+from orthosis_ros.ros.run_session import stop_process_groups  # noqa: E402
 from orthosis_ros.core import fourbar as fb  # noqa: E402
 from orthosis_ros.core.analysis import analyze_gait  # noqa: E402
 from orthosis_ros.core.body import load_body  # noqa: E402

@@ -12,7 +12,8 @@ import math
 import pytest
 import yaml
 
-from orthosis_ros.commands import bringup
+from orthosis_ros.commands import bringup, bringup_config
+from orthosis_ros.ros import run_graph
 from orthosis_ros.ros import param_file as pf
 from orthosis_ros.ros.params import ParamSpec
 
@@ -97,7 +98,7 @@ def test_node_keys_match_as_rclpy_applies_them(tmp_path, leased_domain, key, fqn
 
 def test_tables_read_without_import_are_the_modules_own():
     import importlib
-    for module in [*bringup.NODE_MODULES.values(), bringup.LOOP_MODULE]:
+    for module in [*run_graph.NODE_MODULES.values(), run_graph.LOOP_MODULE]:
         fast = pf.module_specs(module)
         real = importlib.import_module(module).SPECS
         assert list(fast) == list(real), module
@@ -106,7 +107,7 @@ def test_tables_read_without_import_are_the_modules_own():
 
 
 def _controller(tmp_path, **changes):
-    with open(bringup.default_params_file()) as f:
+    with open(bringup_config.default_params_file()) as f:
         data = yaml.safe_load(f)
     for dotted, value in changes.items():
         node, key = dotted.split('.')
@@ -117,8 +118,9 @@ def _controller(tmp_path, **changes):
 
 
 def test_the_shipped_params_file_passes():
-    values = bringup.check_configuration(bringup.default_params_file(),
-                                         bringup.overrides(bringup.build_parser().parse_args([])))
+    values = bringup_config.check_configuration(
+        bringup_config.default_params_file(),
+        bringup_config.overrides(bringup.build_parser().parse_args([])))
     assert values['safety_monitor']['knee_torque_limit_nm'] == 300.0
     assert values['gait_phase']['autostart'] is False  # bringup's override on top of the file
 
@@ -135,7 +137,7 @@ def test_the_shipped_params_file_passes():
 def test_bad_values_name_file_line_key_value_and_allowed(tmp_path, change, words):
     path = _controller(tmp_path, **change)
     with pytest.raises(pf.ConfigError) as err:
-        bringup.check_configuration(str(path), {})
+        bringup_config.check_configuration(str(path), {})
     line = str(err.value)
     assert '\n' not in line and line.startswith(f'{path}:')
     for w in words:
@@ -146,7 +148,7 @@ def test_unknown_node_names_the_nearest():
     params = pf.ParamsFile('f.yaml', [('/sim_drvier', 3, {})])
     with pytest.raises(pf.ConfigError, match="f.yaml:3: unknown node 'sim_drvier'; did you "
                                              "mean sim_driver"):
-        pf.check_params_file(params, bringup.node_spec_tables())
+        pf.check_params_file(params, bringup_config.node_spec_tables())
 
 
 def test_misspelt_ros__parameters_is_named(tmp_path):
@@ -160,10 +162,10 @@ def test_wildcard_section_checks_every_node_it_applies_to(tmp_path):
     path = tmp_path / 'p.yaml'
     path.write_text('/**:\n  ros__parameters:\n    rate_hz: 2000.0\n')
     with pytest.raises(pf.ConfigError, match=r'gait_phase.rate_hz: 2000.0 is outside'):
-        bringup.check_configuration(str(path), {})
+        bringup_config.check_configuration(str(path), {})
     path.write_text('/**:\n  ros__parameters:\n    use_sim_time: false\n    nonsense: 1\n')
     with pytest.raises(pf.ConfigError, match="unknown parameter of \\*\\* 'nonsense'"):
-        bringup.check_configuration(str(path), {})
+        bringup_config.check_configuration(str(path), {})
 
 
 def test_whole_ticks_rule_agrees_with_the_tick_grid_classes():

@@ -51,7 +51,7 @@ def test_sample_bag_has_todays_topics():
     """The bag was recorded with the current topic names and types (re-record it when
     RECORD_TOPICS changes): every recorded topic is declared, every per-tick one has data, the
     motor currents are in motor_states and the joint states carry only the knees."""
-    from orthosis_ros.commands.bringup import RECORD_TOPICS, RECORDED_INPUTS
+    from orthosis_ros.ros.run_graph import RECORD_TOPICS, RECORDED_INPUTS
     from orthosis_ros.ros.msg_conv import KNEE_NAMES, MOTOR_NAMES
 
     reader = bag.BagReader(SAMPLE)

@@ -88,7 +88,7 @@ def add_connections_service(node):
     """``~/connections`` (std_srvs/Trigger): :func:`connection_counts` as JSON in ``message``.
 
     ``orthosis bringup --mode multi`` starts the gait once every node reports its pipeline
-    topics matched (see :func:`orthosis_ros.commands.bringup.unmatched`).
+    topics matched (see :func:`orthosis_ros.ros.run_graph.unmatched`).
     """
     from std_srvs.srv import Trigger
 

@@ -1,0 +1,128 @@
+"""The node that collects what ``orthosis bringup``'s summary needs: a plain rclpy node in
+bringup's own process (no executable of its own), a thin shell over the ROS-free
+:class:`orthosis_ros.control.run_summary.RunSummary`. Commands, joint states, dynamics
+outputs, DBM, safety and driver states go into the summary; the gait estimates and the
+wearer's truth into :func:`orthosis_ros.control.run_summary.phase_errors`; with a rerun
+stream, it forwards them to it.
+
+rclpy and the message types are imported when the node is made (bringup imports this module
+only once the params file has been checked).
+"""
+
+from __future__ import annotations
+
+import time
+
+from ..control.run_summary import RunSummary, phase_errors
+from ..ros import topics
+
+__all__ = ["SummaryRecorder"]
+
+
+class SummaryRecorder:
+    """Collects the topics the summary needs (a plain rclpy node) into a :class:`RunSummary`.
+
+    ``capacity``: compute-time samples kept for the percentiles (the run's expected ticks).
+    """
+
+    def __init__(self, live=None, capacity: int = 1 << 16):
+        from geometry_msgs.msg import PointStamped
+        from rclpy.node import Node
+        from sensor_msgs.msg import JointState
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+        from std_msgs.msg import Float64, Float64MultiArray
+        from trajectory_msgs.msg import JointTrajectory
+
+        from ..ros.heartbeat import state_text
+        from ..ros.msg_conv import joint_state_arrays
+        self.node = Node("bringup_recorder")
+        self.stats = RunSummary(capacity)
+        self.last_reference = time.monotonic()
+        stats = self.stats
+        #: (stamp ns, phase, confidence, cadence strides/s) of each gait/estimate
+        self.estimates: list[tuple[int, float, float, float]] = []
+        #: stamp ns -> the wearer's (time s, true phase, true cadence strides/s) then
+        self.truth: dict[int, tuple[float, float, float]] = {}
+        #: the wearer's time (s) of the schedule's first change of cadence, if any
+        self.cadence_change_t_s: float | None = None
+
+        def ns(stamp):
+            return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+        def on_cmd(m):
+            q, qd, tau = joint_state_arrays(m)
+            stats.command(ns(m.header.stamp), q)
+            if live is not None:  # device torque; power on the reference knee rate
+                live.output(ns(m.header.stamp), tau, tau * qd)
+
+        def on_js(m):
+            q = joint_state_arrays(m)[0]
+            stats.joint_state(ns(m.header.stamp), q)
+            if live is not None:
+                self.last_stamp_ns = ns(m.header.stamp)
+                live.joint_state(self.last_stamp_ns, q)
+
+        def on_ref(_data):  # raw: counted, never converted
+            stats.n_reference += 1
+            self.last_reference = time.monotonic()
+
+        self.last_state_text = None
+
+        def on_state(m):
+            text = state_text(m)
+            self.last_state_text = text
+            if stats.state(text) and live is not None and self.last_stamp_ns is not None:
+                live.safety(self.last_stamp_ns, text)
+
+        self.driver_events: list[str] = []
+
+        def on_diag(m):  # the driver's own status: its mode and latch (issue 15)
+            for st in m.status:
+                if st.name != topics.DRIVER_DIAGNOSTICS_NAME:
+                    continue
+                kv = {v.key: v.value for v in st.values}
+                text = f"{st.message}:{kv.get('latched', '')}"
+                if not self.driver_events or self.driver_events[-1] != text:
+                    if len(self.driver_events) < RunSummary.MAX_STATES:  # bounded
+                        self.driver_events.append(text)
+
+        self.last_stamp_ns = None
+        n = self.node
+        if live is not None:
+            n.create_subscription(PointStamped, topics.ZMP,
+                                  lambda m: live.zmp(ns(m.header.stamp), m.point.x), 100)
+        self.subscriptions = [
+            n.create_subscription(JointState, topics.KNEE_COMMAND, on_cmd, 100),
+            n.create_subscription(JointState, topics.JOINT_STATES, on_js, 100),
+            n.create_subscription(JointTrajectory, topics.GAIT_REFERENCE, on_ref, 100,
+                                  raw=True),
+            n.create_subscription(Float64MultiArray, topics.DYNAMICS_OUTPUT,
+                                  lambda m: stats.output(m.data), 100),
+            n.create_subscription(Float64, topics.DBM, lambda m: stats.dbm(m.data), 100),
+            n.create_subscription(DiagnosticStatus, topics.SAFETY_STATE, on_state, 100),
+            n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 100),
+        ]
+        # only in the estimator / wearer modes: not waited for before the gait starts
+        self.optional_subscriptions = [
+            n.create_subscription(Float64MultiArray, topics.GAIT_ESTIMATE, lambda m: (
+                self.estimates.append((int(m.data[5]) * 1_000_000_000 + int(m.data[6]),
+                                       m.data[1], m.data[3], m.data[2]))), 100),
+            n.create_subscription(Float64MultiArray, topics.WEARER_TRUTH, lambda m: (
+                self.truth.__setitem__(int(m.data[0]) * 1_000_000_000 + int(m.data[1]),
+                                       (m.data[2], m.data[3], m.data[4]))), 100),
+        ]
+
+    @property
+    def n_reference(self) -> int:
+        return self.stats.n_reference
+
+    def summary(self, expected_ticks: int) -> dict:
+        out = self.stats.summary(expected_ticks)
+        out.update(self.phase_errors())
+        out["driver_states"] = list(self.driver_events)
+        return out
+
+    def phase_errors(self) -> dict:
+        """:func:`orthosis_ros.control.run_summary.phase_errors` of what came so far, with
+        the schedule's change of cadence at :attr:`cadence_change_t_s`."""
+        return phase_errors(self.estimates, self.truth, self.cadence_change_t_s)
