@@ -13,7 +13,7 @@ from numpy.testing import assert_allclose
 
 from orthosis_ros.commands import cli
 from orthosis_ros.ros import paths
-from orthosis_ros.commands.analyze import trajectory_columns
+from orthosis_ros.core.analysis_report import trajectory_columns
 from orthosis_ros.core import fourbar as fb
 from orthosis_ros.core.analysis import analyze_gait
 from orthosis_ros.core.body import load_body
