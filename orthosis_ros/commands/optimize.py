@@ -217,8 +217,8 @@ def design_report(problem: op.DesignProblem, result: ga.GAResult, seed: int,
 
 
 def verify_written(yaml_text: str, problem: op.DesignProblem) -> list[dict[str, Any]]:
-    """:func:`optimizer.verify_design` of the design read back from ``yaml_text``, per gait
-    of the problem's set (each entry with its ``gait`` label)."""
+    """:func:`orthosis_ros.core.design_check.verify_design` of the design read back from
+    ``yaml_text``, per gait of the problem's set (each entry with its ``gait`` label)."""
     from orthosis_ros.core import fourbar as fb
 
     design = fb.from_mapping(yaml.safe_load(yaml_text))

@@ -44,7 +44,7 @@ References
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional, Sequence, Union
 
@@ -52,10 +52,13 @@ import numpy as np
 import numpy.typing as npt
 
 from orthosis_ros.core import fourbar as fb
-from orthosis_ros.core.analysis import KNEE_COLUMNS, analyze_gait
 from orthosis_ros.core.body import BodyModel
 from orthosis_ros.core.gait import GaitSpec
-from orthosis_ros.core.gait_extremes import KneeExtremes, check_grid, knee_extremes
+# the evaluation points and the fine-grid check live in their own modules; their names stay
+# importable from here, as the configuration's
+from orthosis_ros.core.design_check import verify_design  # noqa: F401
+from orthosis_ros.core.design_points import (KneeTrajectories, combine_trajectories,
+                                             gait_cases, knee_trajectories)
 # the configuration lives in its own module; its names stay importable from here
 from orthosis_ros.core.optimizer_config import (  # noqa: F401
     _DEAD, _DEAD_POINT_TOLERANCE_RAD, _MM, _RPM, _UNASSEMBLED_OFFSET, CONSTRAINTS, VARIABLES,
@@ -82,143 +85,6 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
-@dataclass(frozen=True)
-class KneeTrajectories:
-    """Both knees' evaluation points, concatenated (right then left), shape (M,).
-
-    The analysis samples of each knee come first, then (``extremum`` True) the continuous
-    extremes of its angle and rate (:func:`orthosis_ros.core.gait_extremes.knee_extremes`),
-    which carry no torque and no weight: they hold the constraints between the samples and do
-    not enter the objective or the RMS.
-
-    Attributes
-    ----------
-    knee_angle_rad, knee_velocity_rad_s, knee_acceleration_rad_s2, knee_torque_nm : ndarray
-    stance : ndarray of bool
-        True where that knee's leg is the stance leg of its half (the objective's samples).
-    t_s : ndarray
-        Times of the points [s], shape (M,).
-    dbm_min_m : float
-        Minimum dynamic balance margin of the gait [m] (design-independent).
-    weight : ndarray, shape (M,)
-        Weight of each point in the RMS torque: 1 / (number of samples) for the analysis
-        samples, 0 for the extremes.
-    extremum : ndarray of bool, shape (M,)
-    knee_range_rad : tuple of float
-        The knees' smallest and largest angle over the continuous cycle [rad] (the dead-point
-        margin is taken over it); the samples' range when no extremes were computed.
-    extremes : KneeExtremes or None
-    """
-
-    knee_angle_rad: FloatArray
-    knee_velocity_rad_s: FloatArray
-    knee_acceleration_rad_s2: FloatArray
-    knee_torque_nm: FloatArray
-    stance: npt.NDArray[np.bool_]
-    t_s: FloatArray
-    dbm_min_m: float
-    weight: Optional[FloatArray] = None
-    extremum: Optional[npt.NDArray[np.bool_]] = None
-    knee_range_rad: Optional[tuple[float, float]] = None
-    extremes: Optional[KneeExtremes] = field(default=None, repr=False)
-
-    def __post_init__(self) -> None:
-        m = np.size(self.knee_angle_rad)
-        if self.weight is None:
-            object.__setattr__(self, "weight", np.full(m, 1.0 / m))
-        if self.extremum is None:
-            object.__setattr__(self, "extremum", np.zeros(m, dtype=bool))
-        if self.knee_range_rad is None:
-            object.__setattr__(self, "knee_range_rad", (float(np.min(self.knee_angle_rad)),
-                                                        float(np.max(self.knee_angle_rad))))
-
-
-def knee_trajectories(body: BodyModel, gait: GaitSpec, t: Optional[npt.ArrayLike] = None,
-                      extremes_dt_s: Optional[float] = 1e-3) -> KneeTrajectories:
-    """Knee trajectories and torques of both legs, computed once (no mechanism).
-
-    Parameters
-    ----------
-    body : BodyModel
-    gait : GaitSpec
-    t : array_like, optional
-        Analysis times [s] (default: the gait's samples, 0.04 s).
-    extremes_dt_s : float or None
-        Grid step [s] for the continuous extremes appended as extra points; None: none.
-    """
-    a = analyze_gait(body, gait, None, t)
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("q", "qd", "qdd", "tau", "st", "t",
-                                                          "w", "x")}
-    n = a.t.size
-    ext = knee_extremes(body, gait, extremes_dt_s) if extremes_dt_s is not None else None
-    for k, side in enumerate(("right", "left")):
-        c = KNEE_COLUMNS[side]
-        sr = np.asarray(a.samples.stance_right, dtype=bool)
-        parts["q"].append(a.samples.q[:, c])
-        parts["qd"].append(a.samples.qd[:, c])
-        parts["qdd"].append(a.samples.qdd[:, c])
-        parts["tau"].append(np.asarray(a.knees[side].knee_torque_nm, dtype=float))
-        parts["st"].append(sr if side == "right" else ~sr)
-        parts["t"].append(np.asarray(a.t, dtype=float))
-        parts["w"].append(np.full(n, 0.5 / n))
-        parts["x"].append(np.zeros(n, dtype=bool))
-    if ext is not None:
-        e = ext.side >= 0
-        parts["q"].append(ext.knee_angle_rad[e])
-        parts["qd"].append(ext.knee_velocity_rad_s[e])
-        parts["qdd"].append(ext.knee_acceleration_rad_s2[e])
-        parts["tau"].append(np.zeros(e.sum()))
-        parts["st"].append(np.zeros(e.sum(), dtype=bool))
-        parts["t"].append(ext.t_s[e])
-        parts["w"].append(np.zeros(e.sum()))
-        parts["x"].append(np.ones(e.sum(), dtype=bool))
-    cat = {k: np.concatenate(v) for k, v in parts.items()}
-    q_range = (float(cat["q"].min()), float(cat["q"].max()))
-    if ext is not None:
-        q_range = (min(q_range[0], ext.angle_range_rad[0]),
-                   max(q_range[1], ext.angle_range_rad[1]))
-    return KneeTrajectories(cat["q"], cat["qd"], cat["qdd"], cat["tau"], cat["st"], cat["t"],
-                            float(np.min(a.dbm_m)), cat["w"], cat["x"], q_range, ext)
-
-
-def gait_cases(gaits: Sequence[tuple[Union[str, Path], Optional[float]]]
-               ) -> list[tuple[str, GaitSpec]]:
-    """Load a gait set: (file, cycle time or None for the file's own) -> (label, GaitSpec).
-
-    Any file :func:`orthosis_ros.core.gait.load_gait` reads (a YAML knot table or a CSV of
-    sampled angles) can be in the set, so imported gaits plug in as files.
-    """
-    from orthosis_ros.core.gait import load_gait
-
-    cases = []
-    for path, cycle in gaits:
-        spec = load_gait(path, cycle_time_s=cycle)
-        cases.append((f"{Path(path).name} @ {spec.cycle_time_s:g} s", spec))
-    return cases
-
-
-def combine_trajectories(trajs: Sequence[KneeTrajectories]) -> KneeTrajectories:
-    """One problem over several gaits: the union of their points (robust design).
-
-    The objective then is the largest stance pinion torque over all gaits, the speed, angle
-    and assembly constraints hold at every gait's points, the dead-point margin over the
-    union of their knee ranges and the DBM is the smallest; each gait's samples weigh
-    ``1 / len(trajs)`` in the RMS torque (a duty cycle walking each gait equally long).
-    """
-    if len(trajs) == 1:
-        return trajs[0]
-    k = len(trajs)
-
-    def cat(name: str) -> np.ndarray:
-        return np.concatenate([np.asarray(getattr(t, name)) for t in trajs])
-
-    return KneeTrajectories(
-        cat("knee_angle_rad"), cat("knee_velocity_rad_s"), cat("knee_acceleration_rad_s2"),
-        cat("knee_torque_nm"), cat("stance").astype(bool), cat("t_s"),
-        float(min(t.dbm_min_m for t in trajs)), cat("weight") / k,
-        cat("extremum").astype(bool),
-        (float(min(t.knee_range_rad[0] for t in trajs)),
-         float(max(t.knee_range_rad[1] for t in trajs))), None)
 
 
 @dataclass(frozen=True)
@@ -743,101 +609,6 @@ class DesignProblem:
             + ([] if met.assembled[0] else ["assembly"]),
             "variables_at_bounds": bounds,
         }
-
-
-def verify_design(design: fb.FourBarDesign, body: BodyModel, gait: GaitSpec,
-                  config: OptimizerConfig, dt_s: Optional[float] = None) -> dict[str, Any]:
-    """Independent check of one design on a fine grid of the continuous gait.
-
-    The design is analysed with :func:`orthosis_ros.core.fourbar.analyze` (not the GA's
-    closed form) on :func:`orthosis_ros.core.gait_extremes.check_grid` (``dt_s``, default
-    ``config.check_dt_s``: a uniform grid through every knot and both sides of every phase
-    switch) plus the continuous extremes of the knees, and compared with the limits.
-
-    Parameters
-    ----------
-    design : FourBarDesign
-        One design (SI).
-    body, gait, config
-    dt_s : float, optional
-        Grid step [s].
-
-    Returns
-    -------
-    dict
-        ``grid_dt_s``, ``points``; ``dead_point_margin_deg`` (least distance of the rocker from
-        a dead point over the knee's continuous range) and ``rocker_used_deg`` /
-        ``rocker_dead_points_deg``; ``transmission_angle_range_deg``;
-        ``max_pinion_speed_rpm`` on the points and ``max_pinion_speed_bound_rpm``, that plus
-        ``h / 2`` times the largest pinion acceleration on the grid (how far the speed can rise
-        between two points ``h`` apart); ``max_stance_pinion_torque_nm``, ``rms_pinion_torque_nm``;
-        per check, whether it holds with its margin (``holds_with_margin``) and at the limit
-        (``holds_at_limit``); ``ok``: every check holds with its margin and the speed bound is
-        within the limit.
-    """
-    dt = config.check_dt_s if dt_s is None else float(dt_s)
-    traj = knee_trajectories(body, gait, t=check_grid(gait, dt), extremes_dt_s=dt)
-    kin = fb.analyze(design, traj.knee_angle_rad, traj.knee_velocity_rad_s,
-                     traj.knee_acceleration_rad_s2, traj.knee_torque_nm)
-    rpm = 30.0 / np.pi
-    assembled = bool(np.all(kin.valid))
-    margin = float(fb.dead_point_margin(design, *traj.knee_range_rad))
-    lower, upper = fb.dead_points(design.fixed_link_s_m, design.crank_p_m, design.coupler_q_m,
-                                  design.shank_link_l_m)
-    alpha = design.mounting_angle_rad + design.direction * np.asarray(traj.knee_range_rad)
-    speed = np.abs(kin.pinion_speed_rad_s)
-    acc = np.abs(kin.pinion_acceleration_rad_s2)
-    grid = np.sort(np.unique(np.round(traj.t_s[~traj.extremum], 9)))
-    h = float(np.max(np.diff(np.concatenate([grid, [grid[0] + gait.cycle_time_s]]))))
-    with np.errstate(invalid="ignore"):
-        max_speed = float(np.max(speed)) if assembled else float("nan")
-        bound = max_speed + 0.5 * h * float(np.max(acc)) if assembled else float("nan")
-        mu = kin.transmission_angle_rad
-        mu_lo = float(np.nanmin(mu)) if assembled else float("nan")
-        mu_hi = float(np.nanmax(mu)) if assembled else float("nan")
-        tau = np.abs(kin.pinion_torque_nm)
-        stance_max = float(np.max(tau[traj.stance])) if assembled else float("nan")
-        tau_max = float(np.max(tau)) if assembled else float("nan")
-        rms = float(np.sqrt(np.sum(tau * tau * traj.weight))) if assembled else float("nan")
-    limit = config.motor.pinion_speed_limit_rad_s
-    mu_min = config.min_transmission_angle_rad
-    mu_held = config.held_min_transmission_angle_rad
-    worst_mu = min(mu_lo, np.pi - mu_hi)
-    checks = {
-        "dead_point": {"holds_with_margin": bool(margin >= config.dead_point_margin_rad
-                                                 - _DEAD_POINT_TOLERANCE_RAD),
-                       "holds_at_limit": bool(margin > _DEAD_POINT_TOLERANCE_RAD)},
-        "transmission_angle": {"holds_with_margin": bool(worst_mu >= mu_held),
-                               "holds_at_limit": bool(worst_mu >= mu_min)},
-        "pinion_speed": {"holds_with_margin": bool(max_speed <= config.held_pinion_speed_rad_s),
-                         "holds_at_limit": bool(bound <= limit)},
-        "pinion_torque_rms": {
-            "holds_with_margin": bool(rms <= config.motor.pinion_rms_torque_limit_nm),
-            "holds_at_limit": bool(rms <= config.motor.pinion_rms_torque_limit_nm)},
-    }
-    return {
-        "grid_dt_s": dt,
-        "points": int(traj.t_s.size),
-        "assembled_at_every_point": assembled,
-        "knee_range_deg": [float(np.rad2deg(v)) for v in traj.knee_range_rad],
-        "rocker_used_deg": [float(np.rad2deg(v)) for v in np.sort(alpha)],
-        "rocker_dead_points_deg": [float(np.rad2deg(lower)), float(np.rad2deg(upper))],
-        "dead_point_margin_deg": float(np.rad2deg(margin)),
-        "required_dead_point_margin_deg": float(np.rad2deg(config.dead_point_margin_rad)),
-        "transmission_angle_range_deg": [float(np.rad2deg(mu_lo)), float(np.rad2deg(mu_hi))],
-        "required_transmission_angle_deg": [float(np.rad2deg(mu_held)),
-                                            float(180.0 - np.rad2deg(mu_held))],
-        "max_pinion_speed_rpm": max_speed * rpm,
-        "max_pinion_speed_bound_rpm": bound * rpm,
-        "held_pinion_speed_rpm": config.held_pinion_speed_rad_s * rpm,
-        "pinion_speed_limit_rpm": limit * rpm,
-        "max_stance_pinion_torque_nm": stance_max,
-        "max_pinion_torque_nm": tau_max,
-        "rms_pinion_torque_nm": rms,
-        "checks": checks,
-        "ok": bool(assembled and all(c["holds_with_margin"] and c["holds_at_limit"]
-                                     for c in checks.values())),
-    }
 
 
 def problem_from_files(body_path: Union[str, Path], gait_path: Union[str, Path],
