@@ -180,7 +180,8 @@ def run(args) -> int:
     params_file = args.params_file or default_params_file()
     if not getattr(args, "run_token", ""):
         import secrets
-        args.run_token = "run-" + secrets.token_hex(8)  # this run's: another run's messages are foreign
+        # this run's token: another run's messages are foreign
+        args.run_token = "run-" + secrets.token_hex(8)
     try:
         namespace = check_namespace(getattr(args, "namespace", "") or "")
     except ValueError as exc:
