@@ -4,6 +4,10 @@ Order, lowest first: ``core`` (physics) < ``control``, ``sim`` (ROS-free real-ti
 simulated world, side by side) < ``ros`` (rclpy plumbing) < ``recording`` < ``nodes`` <
 ``commands``. Every import counts, also those inside functions, relative or absolute, and module
 names handed to ``importlib.import_module`` as string constants.
+
+And no module is over :data:`MAX_LINES` lines unless it is one idea, said in
+:data:`LONG_MODULES` with its reason (issue 9: "no module over about 600 lines unless it is one
+idea").
 """
 
 from __future__ import annotations
@@ -129,3 +133,69 @@ def test_checker_allows_the_order():
     assert violations("from ..control.assist import AssistController\n"
                       "from ..sim.plant import KneePlant\nfrom ..ros import topics",
                       "orthosis_ros.nodes.x") == []
+
+
+#: modules of the package that are test support, never imported by the runtime (issue 9)
+TEST_SUPPORT = ("orthosis_ros.ros.domain_leases",)
+
+
+def test_no_runtime_module_imports_test_support():
+    users = {_module_name(p): sorted(imported_modules(p.read_text(), _module_name(p),
+                                                      p.name == "__init__.py")
+                                     & set(TEST_SUPPORT)) for p in _modules()}
+    assert {m: found for m, found in users.items() if found and m not in TEST_SUPPORT} == {}
+    for module in TEST_SUPPORT:
+        path = ROOT.parent.joinpath(*module.split(".")).with_suffix(".py")
+        assert path.read_text().startswith('"""Test support'), f"{path}: say it is for tests"
+
+
+#: the most lines a module of the package may have unless it is in :data:`LONG_MODULES`
+MAX_LINES = 600
+#: modules allowed over MAX_LINES (path under the package -> why: the one idea it is, or that
+#: its split is pending). An entry that is no longer over the limit fails too: remove it then.
+LONG_MODULES: dict[str, str] = {
+    "core/fourbar.py": "one idea: the geared four-bar's closed-form kinematics (paper eqs. "
+                       "14-16), design, position, derivatives, dead points, transmission, "
+                       "torque saving, each vectorised over a GA population",
+    "core/optimizer.py": "one idea: the four-bar design problem, objective and normalised "
+                         "constraints under Deb's rule, scored over a population by one "
+                         "kernel (numpy or compiled); its points, config and check are apart",
+    "ros/param_file.py": "one idea: a ros2 params file read as rcl reads it and checked "
+                         "against the nodes' tables before anything starts",
+    "nodes/sim_driver.py": "PENDING A SPLIT: not one idea (lifecycle shell, plant stepping, "
+                           "wearer, faults); held by another branch this session",
+    "nodes/control_loop.py": "PENDING A SPLIT: not one idea (node shell, parameter mapping, "
+                             "observation topics); held by another branch this session",
+    "control/phase.py": "PENDING A SPLIT: four phase estimators in one module; held by "
+                        "another branch this session",
+    "sim/wearer.py": "PENDING the lead's judgement (604 lines, about 600): held by another "
+                     "branch this session",
+}
+
+
+def too_long(line_counts: dict[str, int], allowed: dict[str, str],
+             max_lines: int = MAX_LINES) -> list[str]:
+    """The modules over ``max_lines`` without a reason in ``allowed``, and the entries of
+    ``allowed`` that are not over it (or gone), as readable lines."""
+    out = [f"{path}: {n} lines, over {max_lines}: split it by idea, or add it to LONG_MODULES "
+           "with the one idea it is" for path, n in sorted(line_counts.items())
+           if n > max_lines and path not in allowed]
+    out += [f"{path}: in LONG_MODULES but {line_counts.get(path, 0)} lines (at most "
+            f"{max_lines} or gone): remove the entry" for path in sorted(allowed)
+            if line_counts.get(path, 0) <= max_lines]
+    return out
+
+
+def test_no_module_over_the_limit_unless_it_is_one_idea():
+    counts = {str(p.relative_to(ROOT)): len(p.read_text().splitlines()) for p in _modules()}
+    assert too_long(counts, LONG_MODULES) == []
+    assert all(reason.strip() for reason in LONG_MODULES.values())
+
+
+def test_size_checker_can_fail():
+    assert too_long({"core/a.py": 601, "core/b.py": 600}, {}) == [
+        "core/a.py: 601 lines, over 600: split it by idea, or add it to LONG_MODULES with the "
+        "one idea it is"]
+    assert too_long({"core/a.py": 601}, {"core/a.py": "one idea"}) == []
+    stale = too_long({"core/a.py": 400}, {"core/a.py": "one idea", "core/gone.py": "x"})
+    assert [line.split(":")[0] for line in stale] == ["core/a.py", "core/gone.py"]

@@ -1,4 +1,7 @@
-"""ROS domain ids leased with lock files, shared by the node tests and the node benchmark.
+"""Test support: ROS domain ids leased with lock files, for the node tests and the benchmarks.
+
+No module of the runtime imports it (``test/test_layers.py`` checks); it ships in the package
+so that the tests and ``benchmarks/`` of an installed copy can lease from the same place.
 
 A lease is an exclusive ``flock`` on ``$TMPDIR/orthosis_ros_test_domains/<id>.lock``, held as
 long as the returned file stays open (and dropped by the kernel if the process dies). Every
