@@ -77,3 +77,52 @@ def test_memory_is_bounded_whatever_the_run_length():
     assert len(s.states) == RunSummary.MAX_STATES and s.state_changes == 10_000
     assert s.states[-1] == "OK:"  # the newest state is kept
     assert math.isnan(s.summary(10_000)["tracking_rms_deg"][0])
+
+
+def _phase_run(err_of_k, confidence_of_k=lambda k: 1.0, n=400, cadence=0.25):
+    """A synthetic run: tick k at 10 ms, the wearer at phase 0.25 k * 0.01 (0.25 strides/s),
+    the estimate that plus err_of_k(k), its cadence 0.26 strides/s."""
+    truth, estimates = {}, []
+    for k in range(n):
+        stamp = 1_000_000_000 + 10_000_000 * k
+        t = 0.01 * k
+        true = (cadence * t) % 1.0
+        truth[stamp] = (t, true, cadence)
+        estimates.append((stamp, (true + err_of_k(k)) % 1.0, confidence_of_k(k), 0.26))
+    return estimates, truth
+
+
+def test_phase_errors_against_a_hand_calculation():
+    from orthosis_ros.control.run_summary import phase_errors
+
+    # 1 % of a cycle off, 5 % for 40 ticks after the change at 2 s, 10 unconfident ticks
+    estimates, truth = _phase_run(lambda k: 0.05 if 200 <= k < 240 else 0.01,
+                                  lambda k: 0.3 if 150 <= k < 160 else 1.0)
+    got = phase_errors(estimates + [(7, 0.9, 1.0, 0.2)], truth, 2.0)  # stamp 7: no truth
+    # by hand: over k >= 100, 260 errors of 1 % and 40 of 5 %; last quarter all 1 %; before
+    # the change 1 %; after it 40 of 5 % and 160 of 1 %; the last 5 % tick is k = 239, whose
+    # true phase is 0.25 * 2.39 = 0.5975 against 0.5 at the change
+    want = {"phase_rms_pct": math.sqrt((260 * 1 + 40 * 25) / 300),
+            "phase_rms_last_quarter_pct": 1.0,
+            "confident_share": 290 / 300,
+            "cadence_last_quarter_spm": [60 * 0.26, 60 * 0.25],
+            "cadence_change_t_s": 2.0,
+            "phase_rms_before_change_pct": 1.0,
+            "phase_rms_after_change_pct": math.sqrt((40 * 25 + 160 * 1) / 200),
+            "phase_max_after_change_pct": 5.0,
+            "reconverge_strides": 0.5975 - 0.5,
+            "confident_share_after_change": 1.0}
+    assert got.keys() == want.keys()
+    for key, value in want.items():
+        np.testing.assert_allclose(got[key], value, rtol=1e-9, atol=1e-12, err_msg=key)
+
+
+def test_phase_errors_wrap_around_the_cycle_and_need_8_ticks():
+    from orthosis_ros.control.run_summary import phase_errors
+
+    # the wearer passes phase 1 -> 0 at 4 s; an estimate 2 % behind is 2 % off, not 98 %
+    estimates, truth = _phase_run(lambda k: -0.02, n=800)
+    got = phase_errors(estimates, truth)
+    assert got["phase_rms_pct"] == pytest.approx(2.0, rel=1e-9)
+    assert "cadence_change_t_s" not in got  # no change given
+    assert phase_errors(estimates[:7], truth, 2.0) == {}
