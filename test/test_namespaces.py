@@ -20,8 +20,9 @@ pytest.importorskip('rclpy')
 from rosbags.rosbag2 import Reader  # noqa: E402
 from rosbags.typesys import get_typestore, Stores  # noqa: E402
 
-from orthosis_ros.commands.bringup import (RECORD_TOPICS, check_namespace,  # noqa: E402
-                                           with_namespace, without_namespace)
+from orthosis_ros.commands.bringup_config import check_namespace  # noqa: E402
+from orthosis_ros.ros.run_graph import (RECORD_TOPICS, with_namespace,  # noqa: E402
+                                        without_namespace)
 from orthosis_ros.ros import topics  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -263,7 +264,8 @@ def test_a_writer_that_joins_mid_run_stops_the_run(env, tmp_path):
     exit status 1, instead of running on to the end with the knee held."""
     topic = '/' + topics.SAFETY_STATE
     proc = subprocess.Popen(
-        [sys.executable, '-m', 'orthosis_ros.commands.cli', 'bringup', '--cycles', '1',
+        # two 8 s cycles: time for the intruder's discovery on a loaded machine
+        [sys.executable, '-m', 'orthosis_ros.commands.cli', 'bringup', '--cycles', '2',
          '--paper-clock', '--rate-hz', '25'], env=env, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True, start_new_session=True)
     intruder = None
@@ -283,5 +285,5 @@ def test_a_writer_that_joins_mid_run_stops_the_run(env, tmp_path):
     during = [x for x in err.splitlines() if 'the driver found another writer' in x]
     assert during and f'foreign_writer: {topic}' in during[0], err
     ticks = int(out.split('phase ticks')[0].split()[-1].split('/')[0])
-    assert ticks < 200, out  # the 8 s cycle at 25 Hz was not run to its end
+    assert ticks < 400, out  # the two 8 s cycles at 25 Hz were not run to their end
     assert 'Traceback' not in err

@@ -47,7 +47,7 @@ def test_bringup_stops_a_node_still_starting_without_a_traceback(delay_s, leased
     second writer): a node still importing rclpy has no stop handler yet, and the SIGINT that
     bringup sent then printed a KeyboardInterrupt traceback into bringup's own stderr. Its
     stop_process_groups sends SIGTERM, whose default ends a process that has not started."""
-    from orthosis_ros.commands.bringup import stop_process_groups
+    from orthosis_ros.ros.run_session import stop_process_groups
 
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONPATH=str(REPO_ROOT) + os.pathsep + os.environ.get('PYTHONPATH', ''))
