@@ -19,16 +19,16 @@ operations per tick, equal to the core to rounding. Off-grid times call the core
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..core import fourbar as fb
-from ..core.analysis import COPPER_LOSS_K_W_PER_NM2
+from ..core.analysis import COPPER_LOSS_K_W_PER_NM2, gait_samples
 from ..core.body import BodyModel
-from ..core.closure import close_double_support
-from ..core.gait import GaitSpec, evaluate_gait
+from ..core.gait import GaitSpec
 from ..core.knee_dynamics import MeasuredKneeDynamics, core_knee_torque
 from ..core.device import DeviceSpec, dressed_body
 from ..core.reference import KNEE_INDEX, ReferenceTable, pinion_columns, reference_table
@@ -191,9 +191,8 @@ class AssistController:
         ratio, speed, valid = pinion_columns(mechanism, tb.q, tb.qd, tb.qdd, tb.knee_torque_nm)
         if require_assembly and not valid.all():
             raise ValueError("the four-bar does not assemble over the whole gait cycle")
-        table = ReferenceTable(tb.rate_hz, tb.t_s, tb.q, tb.qd, tb.qdd, tb.knee_torque_nm,
-                               ratio, speed, valid, tb.stance_right, tb.double_support,
-                               tb.rear_share)
+        table = dataclasses.replace(tb, dknee_dpinion=ratio, pinion_speed_rad_s=speed,
+                                    valid=valid)
         return mechanism, table, self._rows_of(table)
 
     def apply_mechanism(self, prepared: tuple) -> None:
@@ -214,7 +213,7 @@ class AssistController:
 
     def _off_grid(self, t_s: float, knee_q, knee_qd) -> tuple[float, ...]:
         q, qd, qdd, tau_ff = core_knee_torque(self.body, self.gait, t_s, knee_q, knee_qd)
-        g = close_double_support(self.body, evaluate_gait(self.gait, t_s))
+        g = gait_samples(self.body, self.gait, t_s)
         ratio, _, _ = pinion_columns(self.mechanism, g.q, g.qd, g.qdd, tau_ff[None])
         return (*g.q[0, KNEE_INDEX], *g.qd[0, KNEE_INDEX], *tau_ff, *ratio[0])
 

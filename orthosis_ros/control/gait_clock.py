@@ -13,6 +13,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..core.analysis import gait_samples
+from ..core.body import BodyModel
 from ..core.gait import CONTACT_PHASES, GaitSamples, GaitSpec, evaluate_gait
 
 __all__ = ["PHASE_LABELS", "PhaseTick", "GaitClock", "ticks_per_cycle"]
@@ -58,15 +60,20 @@ class GaitClock:
         Stop after this many cycles; 0 runs until stopped.
     running : bool
         Whether the clock runs from the start (``autostart``).
+    body : BodyModel or None
+        Needed for a rollover gait, whose contact phases come from where the feet are (the
+        body's sole geometry); the paper's contact model needs none.
     """
 
     def __init__(self, gait: GaitSpec, rate_hz: float, cycles: int = 0,
-                 running: bool = True) -> None:
+                 running: bool = True, body: BodyModel | None = None) -> None:
         self.gait, self.rate_hz, self.cycles = gait, float(rate_hz), int(cycles)
         self.n_per_cycle = ticks_per_cycle(gait.cycle_time_s, rate_hz)
         #: the tick grid of one cycle (s) and the reference gait on it
         self.t_grid_s = np.arange(self.n_per_cycle) / self.rate_hz
-        self.reference: GaitSamples = evaluate_gait(gait, self.t_grid_s)
+        self.reference: GaitSamples = (
+            evaluate_gait(gait, self.t_grid_s) if body is None
+            else gait_samples(body, gait, self.t_grid_s, close=False))
         contact = [float(CONTACT_PHASES.index(str(c))) for c in self.reference.contact]
         self.rows = [(float(self.reference.stance_right[k]), contact[k])
                      for k in range(self.n_per_cycle)]

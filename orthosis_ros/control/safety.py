@@ -21,7 +21,8 @@ from numpy.typing import NDArray
 
 from ..core.body import SEGMENTS, BodyModel
 from ..core.dynamics import segment_inertia
-from ..core.gait import GaitSpec, evaluate_gait
+from ..core.analysis import gait_samples
+from ..core.gait import GaitSpec
 from ..core.kinematics import build_chain, forward_kinematics
 from ..core.reference import KNEE_INDEX
 from ..core.zmp import dynamic_balance_margin, support_polygon, zmp_x
@@ -103,13 +104,22 @@ class SafetyLimits:
 def measured_balance(body: BodyModel, gait: GaitSpec, t_s: float, knee_q_rad: NDArray,
                      knee_qd_rad_s: NDArray) -> tuple[float, float]:
     """ZMP x (m) and DBM (m) with the reference gait at ``t_s`` and the measured knees."""
-    g = evaluate_gait(gait, t_s)
+    g = gait_samples(body, gait, t_s, close=False)
     q, qd = g.q.copy(), g.qd.copy()
     q[0, KNEE_INDEX], qd[0, KNEE_INDEX] = knee_q_rad, knee_qd_rad_s
-    kin = forward_kinematics(body, q, qd, g.qdd, g.stance_right, g.root)
+    # rollover contact: the root toe keeps its reference motion (g.base) and the support
+    # polygon is the reference feet's (the measured knees move the body above the stance foot)
+    kin = forward_kinematics(body, q, qd, g.qdd, g.stance_right, g.root, base=g.base)
     z = zmp_x(body, kin)
-    lo, hi = support_polygon(body, g.contact, g.root[:, 0], g.front_root[:, 0])
+    lo, hi = _support(body, g)
     return float(z[0]), float(dynamic_balance_margin(z, lo, hi)[0])
+
+
+def _support(body: BodyModel, g) -> tuple[NDArray, NDArray]:
+    """Rear and front edges (N,) of the support polygon of gait samples ``g``, m."""
+    if g.support_x_m is not None:  # rollover: from the sole points on the floor
+        return g.support_x_m[:, 0], g.support_x_m[:, 1]
+    return support_polygon(body, g.contact, g.root[:, 0], g.front_root[:, 0])
 
 
 class MeasuredBalance:
@@ -148,17 +158,25 @@ class MeasuredBalance:
             coef = np.stack([tree.coef.get(f"{s}_com", zero) for s in SEGMENTS])
             a, b = coef[..., 0], coef[..., 1]
             trees[side == "right"] = (tree, np.block([[a, -b], [b, a]]))
-        g = evaluate_gait(gait, np.arange(n) / rate_hz)
-        lo, hi = support_polygon(body, g.contact, g.root[:, 0], g.front_root[:, 0])
+        g = gait_samples(body, gait, np.arange(n) / rate_hz, close=False)
+        lo, hi = _support(body, g)
+        # rollover contact: the root toe's reference angle, rate and acceleration add to every
+        # segment's, its tip's acceleration to every COM's (zero for the paper's flat toe)
+        if g.base is not None:
+            b_ang, b_rate, b_acc, b_lin = g.base.angle, g.base.rate, g.base.acc, g.base.acc_xy
+        else:
+            b_ang = b_rate = b_acc = np.zeros(n)
+            b_lin = np.zeros((n, 2))
         self._rows = []
         for k in range(n):
             tree, W = trees[bool(g.stance_right[k])]
             D = tree.A[:, KNEE_INDEX]
-            alpha = tree.A @ g.qdd[k]
-            self._rows.append((tree.A @ g.q[k] + tree.b - D @ g.q[k, KNEE_INDEX],
-                               tree.A @ g.qd[k] - D @ g.qd[k, KNEE_INDEX], alpha, D, W,
-                               float(g.root[k, 0]), float(g.root[k, 1]),
-                               float(inertia @ alpha), float(lo[k]), float(hi[k])))
+            alpha = tree.A @ g.qdd[k] + b_acc[k]
+            self._rows.append((tree.A @ g.q[k] + tree.b - D @ g.q[k, KNEE_INDEX] + b_ang[k],
+                               tree.A @ g.qd[k] - D @ g.qd[k, KNEE_INDEX] + b_rate[k], alpha, D,
+                               W, float(g.root[k, 0]), float(g.root[k, 1]),
+                               float(inertia @ alpha), float(lo[k]), float(hi[k]),
+                               float(b_lin[k, 0]), float(b_lin[k, 1])))
 
     def tick_index(self, t_s: float) -> int | None:
         """Row for ``t_s``, or None off the grid."""
@@ -170,7 +188,7 @@ class MeasuredBalance:
 
     def at_tick(self, k: int, knee_q_rad, knee_qd_rad_s) -> tuple[float, float]:
         """ZMP x (m) and DBM (m) at tick ``k`` with the measured knees (2,) [right, left]."""
-        theta0, omega0, alpha, D, W, rx, ry, i_alpha, lo, hi = self._rows[k]
+        theta0, omega0, alpha, D, W, rx, ry, i_alpha, lo, hi, bx, by = self._rows[k]
         theta = theta0 + D @ knee_q_rad
         omega = omega0 + D @ knee_qd_rad_s
         cs, sn = np.cos(theta), np.sin(theta)
@@ -182,7 +200,7 @@ class MeasuredBalance:
         pa = W @ basis  # rows: x then y; columns: position (from the root), acceleration
         m = self._m
         x, y = pa[:9, 0] + rx, pa[9:, 0] + ry
-        ax, ay = pa[:9, 1], pa[9:, 1]
+        ax, ay = pa[:9, 1] + bx, pa[9:, 1] + by
         num = float(m @ (x * (ay + self._g) - ax * y)) + i_alpha
         z = num / (float(m @ ay) + self._mg)
         return z, min(z - lo, hi - z)

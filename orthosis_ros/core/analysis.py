@@ -113,15 +113,21 @@ class GaitAnalysis:
         return self.samples.t
 
 
-def gait_samples(body: BodyModel, gait: GaitSpec, t: NDArray) -> GaitSamples:
-    """The gait at times ``t`` with its feet on the floor, for either contact model.
+def gait_samples(body: BodyModel, gait: GaitSpec, t: NDArray | float, *,
+                 close: bool = True) -> GaitSamples:
+    """The gait at times ``t`` (s) with its feet on the floor, for either contact model.
 
-    Paper contact: :func:`.gait.evaluate_gait` then the closed double-support loop
-    (:func:`.closure.close_double_support`); rollover: :func:`.rollover.evaluate_rollover`.
+    Paper contact: :func:`.gait.evaluate_gait`, then (``close``) the closed double-support loop
+    (:func:`.closure.close_double_support`); ``close=False`` gives the table's own angles, what
+    ``gait/reference`` carries and the plant and the monitor follow. Rollover contact:
+    :func:`.rollover.evaluate_rollover`, whose legs keep the table's angles in double support
+    (there is no loop to close), so ``close`` makes no difference; its samples carry the root
+    toe's motion (``base``), the support polygon and the feet's contact patches.
     """
     if gait.contact_model == "rollover":
         return evaluate_rollover(body, gait, t)[0]
-    return close_double_support(body, evaluate_gait(gait, t))
+    g = evaluate_gait(gait, t)
+    return close_double_support(body, g) if close else g
 
 
 def analyze_gait(body: BodyModel, gait: GaitSpec, mechanism: fb.FourBarDesign | None = None,

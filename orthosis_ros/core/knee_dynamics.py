@@ -12,9 +12,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .body import SEGMENTS, BodyModel
-from .closure import close_double_support
+from .analysis import gait_samples
 from .dynamics import centres_of_pressure, default_patches, inverse_dynamics, segment_inertia
-from .gait import GaitSamples, GaitSpec, evaluate_gait
+from .gait import GaitSamples, GaitSpec
 from .kinematics import build_chain, forward_kinematics
 from .reference import KNEE_INDEX, KNEES, ReferenceTable
 
@@ -29,16 +29,21 @@ def core_knee_torque(body: BodyModel, gait: GaitSpec, t_s: float,
     The reference gait at ``t_s``, with the knees' angle and rate replaced by the measured ones
     when given (the knee acceleration stays the reference one). With smooth load sharing the
     feet's centres of pressure stay on their reference footprints.
+
+    Either contact model (:func:`.analysis.gait_samples`). With rollover contact the root toe
+    keeps its reference motion on the floor (``GaitSamples.base``): the measured knees move the
+    body above the stance foot, not the foot's contact with the floor, as with the paper's
+    flat toe.
     """
-    g = close_double_support(body, evaluate_gait(gait, t_s))
+    g = gait_samples(body, gait, t_s)
     q, qd = g.q.copy(), g.qd.copy()
     if knee_q_rad is not None:
         q[0, KNEE_INDEX] = knee_q_rad
     if knee_qd_rad_s is not None:
         qd[0, KNEE_INDEX] = knee_qd_rad_s
-    kin = forward_kinematics(body, q, qd, g.qdd, g.stance_right, g.root)
-    patches = None
-    if g.rear_share is not None:
+    kin = forward_kinematics(body, q, qd, g.qdd, g.stance_right, g.root, base=g.base)
+    patches = g.foot_patches_x_m
+    if g.rear_share is not None and patches is None:
         # the feet stay on their reference footprints whatever the measured knees do
         ref = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root)
         patches = default_patches(body, ref, g.stance_right)
@@ -67,11 +72,22 @@ class MeasuredKneeDynamics:
     ``V = a_c^T F_y - b_c^T F_x``, ``Q = -sin theta U + cos theta V + w I theta''`` and
     ``tau = A_c^T Q``. ``[U; V]`` is affine in ``[P; R]``: that (18, 18) map per chain is the
     folded matrix.
+
+    With rollover contact the root toe's reference motion adds to every segment's angle, rate
+    and acceleration and its tip's acceleration to every COM's (folded into the constant per
+    row). ``root_at_load`` (rollover with smooth sharing; the simulated plant): in double
+    support once the front foot carries most of the load (rear share under 0.5) the state is
+    parametrised from the front toe instead, which keeps its reference motion, so a change of
+    the loaded front knee moves the body above it and not the unloaded rear leg (rooted at the
+    rear toe, the rear knee's own inertia vanishes with its share). :attr:`front_rooted`
+    marks those rows.
     """
 
-    def __init__(self, body: BodyModel, table: ReferenceTable | GaitSamples) -> None:
+    def __init__(self, body: BodyModel, table: ReferenceTable | GaitSamples, *,
+                 root_at_load: bool = False) -> None:
         # any rows with q, qd, qdd (n, 8), stance_right and double_support (n,): the
-        # controller's closed-loop table, or the plant's gait samples on the same grid
+        # controller's closed-loop table, or the plant's gait samples on the same grid; with
+        # rollover contact also the root toe's motion (base), its tip (root) and the patches
         if table.stance_right is None or table.double_support is None:
             raise ValueError("table needs stance_right and double_support")
         m, inertia = segment_inertia(body)
@@ -80,48 +96,96 @@ class MeasuredKneeDynamics:
         self._cases = {}
         self._world = {}
         self._m, self._inertia, self._g = m, inertia, g
+        ones = np.zeros((2 * nseg, 2))
+        ones[:nseg, 0] = ones[nseg:, 1] = 1.0
+
+        def case(chains, world, tree):
+            maps, consts, w_inertia, select, lifts = [], [], [], [], []
+            for chain, leg in chains:
+                coef = _com_coef(chain)
+                ac, bc = coef[..., 0], coef[..., 1]
+                to_uv = np.block([[ac.T, bc.T], [-bc.T, ac.T]])  # [U; V] = to_uv @ [Fx; Fy]
+                wm = np.concatenate([chain.weight * m, chain.weight * m])
+                maps.append(to_uv @ (wm[:, None] * world))
+                consts.append(to_uv @ np.concatenate([np.zeros(nseg), chain.weight * m * g]))
+                # the root tip's acceleration adds to every COM's: [U; V] += lift @ a0
+                lifts.append(to_uv @ (wm[:, None] * ones))
+                w_inertia.append(chain.weight * inertia)
+                sel = chain.A[:, KNEE_INDEX].copy()
+                if leg is not None:
+                    sel[:, [KNEES.index(x) for x in KNEES if x != leg]] = 0.0
+                select.append(sel)
+            return (np.vstack(maps), np.concatenate(consts), np.array(w_inertia),
+                    np.vstack(select), tree.A[:, KNEE_INDEX], tree, np.vstack(lifts))
+
+        self._trees = {}
         for stance_right in (True, False):
             rear, front = ("right", "left") if stance_right else ("left", "right")
             tree = build_chain(body, rear)
-            com_w = _com_coef(tree)  # (i, s, 2)
-            aw, bw = com_w[..., 0], com_w[..., 1]
-            world = np.block([[aw, -bw], [bw, aw]])  # [c''_x; c''_y] = world @ [P; R]
-            self._world[stance_right] = world
+            front_tree = build_chain(body, front)
+            self._trees[stance_right] = (tree, front_tree)
+            self._world[stance_right] = _world_map(tree)
+            world = self._world[stance_right]
             for double in (False, True, "smooth"):
                 if double == "smooth":
                     # smooth load sharing: s * (tree from the rear foot) + (1 - s) * (tree
                     # from the front foot); the shares scale the select rows per tick
-                    chains = [(tree, None), (build_chain(body, front), None)]
+                    chains = [(tree, None), (front_tree, None)]
                 elif double:
                     chains = [(build_chain(body, rear, hat_share=0.5, legs=(rear,)), rear),
                               (build_chain(body, front, hat_share=0.5, legs=(front,)), front)]
                 else:
                     chains = [(tree, None)]
-                maps, consts, w_inertia, select = [], [], [], []
-                for chain, leg in chains:
-                    coef = _com_coef(chain)
-                    ac, bc = coef[..., 0], coef[..., 1]
-                    to_uv = np.block([[ac.T, bc.T], [-bc.T, ac.T]])  # [U; V] = to_uv @ [Fx; Fy]
-                    wm = np.concatenate([chain.weight * m, chain.weight * m])
-                    maps.append(to_uv @ (wm[:, None] * world))
-                    consts.append(to_uv @ np.concatenate([np.zeros(nseg), chain.weight * m * g]))
-                    w_inertia.append(chain.weight * inertia)
-                    sel = chain.A[:, KNEE_INDEX].copy()
-                    if leg is not None:
-                        sel[:, [KNEES.index(x) for x in KNEES if x != leg]] = 0.0
-                    select.append(sel)
-                knee_cols = tree.A[:, KNEE_INDEX]
-                self._cases[(stance_right, double)] = (
-                    np.vstack(maps), np.concatenate(consts), np.array(w_inertia),
-                    np.vstack(select), knee_cols, tree)
+                self._cases[(stance_right, double)] = case(chains, world, tree)
+            # the same load case with the kinematics rooted at the front foot (root_at_load)
+            self._cases[(stance_right, "front")] = case(
+                [(tree, None), (front_tree, None)], _world_map(front_tree), front_tree)
         rows = []
         self._qdd_knee = [tuple(float(x) for x in r) for r in table.qdd[:, KNEE_INDEX]]
         share = getattr(table, "rear_share", None)
-        if getattr(table, "base", None) is not None:
-            raise ValueError("measured knee dynamics need the paper's contact model (the stance "
-                             "toe flat and still)")
+        base = getattr(table, "base", None)
+        n_rows = table.q.shape[0]
+        if base is not None:
+            # rollover contact: the root toe's reference motion, added to every segment's
+            # angle, rate and acceleration and (its tip's) to every COM's acceleration
+            b_angle, b_rate, b_acc = (np.asarray(x, dtype=float) for x in
+                                      (base.angle, base.rate, base.acc))
+            b_lin = np.asarray(base.acc_xy, dtype=float)
+        else:
+            b_angle = b_rate = b_acc = np.zeros(n_rows)
+            b_lin = np.zeros((n_rows, 2))
+        # the root tip's height: the ZMP is where the moment about a point on the floor
+        # vanishes (rollover: the root toe tip can be off the floor, e.g. on the heel rocker)
+        root = (np.asarray(table.root, dtype=float) if base is not None
+                else np.zeros((n_rows, 2)))
+        front_rows = np.zeros(n_rows, dtype=bool)
+        if root_at_load and base is not None and share is not None:
+            # rows rooted at the front foot: the front toe's reference motion from the
+            # reference kinematics
+            front_rows = np.asarray(table.double_support, dtype=bool) & (
+                np.asarray(share, dtype=float) < 0.5)
+            ref = forward_kinematics(body, table.q, table.qd, table.qdd, table.stance_right,
+                                     root, base=base)
+            fside = np.where(np.asarray(table.stance_right, dtype=bool), "left", "right")
+            seg = np.array([SEGMENTS.index(f"{x}_toe") for x in fside])
+            rows_i = np.arange(n_rows)
+            pts = {x: ref.select([f"{x}_tip"])[..., 0] for x in ("right", "left")}  # (3, N, 2)
+            tip = np.where((fside == "right")[None, :, None], pts["right"], pts["left"])
+            f_angle, f_rate, f_acc = (v[rows_i, seg] for v in (ref.theta, ref.omega, ref.alpha))
+            b_angle = np.where(front_rows, f_angle, b_angle)
+            b_rate = np.where(front_rows, f_rate, b_rate)
+            b_acc = np.where(front_rows, f_acc, b_acc)
+            b_lin = np.where(front_rows[:, None], tip[2], b_lin)
+            root = np.where(front_rows[:, None], tip[0], root)
+        self.front_rooted = front_rows
+        self._base_lin = b_lin
+        self._root_y = root[:, 1]
         patches = None
-        if share is not None:
+        if share is not None and getattr(table, "foot_patches_x_m", None) is not None:
+            # the rollover feet's patches (world), relative to the root toe tip
+            patches = (np.asarray(table.foot_patches_x_m, dtype=float)
+                       - root[:, 0, None, None])
+        elif share is not None:
             # the paper's contact patches relative to the rear toe tip (at the origin here)
             rel = forward_kinematics(body, table.q, table.qd, table.qdd, table.stance_right,
                                      np.zeros((table.q.shape[0], 2)))
@@ -137,17 +201,22 @@ class MeasuredKneeDynamics:
                 rear_col = 0 if right else 1
                 # rear knee: -sign C; front knee: +sign C (see dynamics.inverse_dynamics)
                 signs = np.where(np.arange(2) == rear_col, -sgn_rear, sgn_front)
-                self._couple[k] = (float(share[k]), patches[k], signs, right)
-            L, c0, wI, S, D, tree = self._cases[(bool(table.stance_right[k]),
-                                                 "smooth" if smooth else double)]
+                world = self._world[right] if not front_rows[k] else _world_map(
+                    self._trees[right][1])
+                self._couple[k] = (float(share[k]), patches[k], signs, world)
+            kind = "front" if front_rows[k] else ("smooth" if smooth else double)
+            L, c0, wI, S, D, tree, lift = self._cases[(bool(table.stance_right[k]), kind)]
+            if base is not None or front_rows[k]:
+                c0 = c0 + lift @ b_lin[k]
             if smooth:
                 half = S.shape[0] // 2
                 S = np.vstack([share[k] * S[:half], (1.0 - share[k]) * S[half:]])
             qk, qdk = table.q[k, KNEE_INDEX], table.qd[k, KNEE_INDEX]
             # theta = A q + b with the knees split out: theta0 + D q_knee
-            theta0 = tree.A @ table.q[k] + tree.b - D @ qk
-            omega0 = tree.A @ table.qd[k] - D @ qdk
-            rows.append((theta0, omega0, tree.A @ table.qdd[k], L, c0, wI, S, D, len(wI)))
+            theta0 = tree.A @ table.q[k] + tree.b - D @ qk + b_angle[k]
+            omega0 = tree.A @ table.qd[k] - D @ qdk + b_rate[k]
+            rows.append((theta0, omega0, tree.A @ table.qdd[k] + b_acc[k], L, c0, wI, S, D,
+                         len(wI)))
         self._rows = rows
 
     def knee_torque(self, k: int, knee_q_rad, knee_qd_rad_s) -> NDArray[np.float64]:
@@ -169,14 +238,20 @@ class MeasuredKneeDynamics:
     def _couple_value(self, k: int, cs, sn, alpha, pr) -> NDArray:
         """The feet's centre-of-pressure couple on the knees (2, c) for [P; R] columns ``pr``
         (column 0 the state's, the others derivatives: no gravity, no inertia constant)."""
-        share, patch, signs, right = self._couple[k]
-        world = self._world[right]
+        share, patch, signs, world = self._couple[k]
         m, inertia, g = self._m, self._inertia, self._g
         _, _, _, _, _, _, _, D, _ = self._rows[k]
         acc = world @ pr  # (18, c): c''_x, c''_y relative to the rear toe tip
-        # COM positions relative to the rear toe tip, from the same coefficients
+        a0 = self._base_lin[k]
+        if a0[0] or a0[1]:
+            # the root tip's own acceleration (rollover), in the state's column only
+            acc = acc.copy()
+            acc[:9, 0] += a0[0]
+            acc[9:, 0] += a0[1]
+        # COM positions relative to the rear toe tip, from the same coefficients (heights
+        # from the floor)
         pos = world @ np.concatenate((cs, sn))
-        cx, cy = pos[:9], pos[9:]
+        cx, cy = pos[:9], pos[9:] + self._root_y[k]
         ax, ay = acc[:9], acc[9:]
         n = pr.shape[1]
         grav = np.zeros(n)
@@ -203,13 +278,20 @@ class MeasuredKneeDynamics:
         return signs[:, None] * share * (1 - share) * g_cols[None, :]
 
 
-    def knee_rows(self, k: int, knee_q_rad, knee_qd_rad_s) -> tuple[NDArray, NDArray]:
+    def knee_rows(self, k: int, knee_q_rad, knee_qd_rad_s, *, couple_slope: bool = True
+                  ) -> tuple[NDArray, NDArray]:
         """Knee rows ``tau_K = A q''_K + c`` at tick ``k`` and the measured knees.
 
         ``A`` (2, 2) is the derivative of :meth:`knee_torque` by the knee accelerations (in
         single support the knee block ``M_KK`` of :func:`.dynamics.equations_of_motion`),
         ``c`` (2,) the rest (``h_K + M_KO q''_O`` there): the torques are affine in the knee
         accelerations, the other joints' accelerations being the row's.
+
+        ``couple_slope=False`` leaves the feet's centre-of-pressure couple (smooth load
+        sharing in double support) out of ``A``: it is taken at the row's accelerations, in
+        ``c``. The couple's dependence on the accelerations (through the ZMP) is the load
+        distribution's, not inertia, and mid-way through double support it can make a knee's
+        ``A`` negative; the simulated plant integrates with the inertia alone.
         """
         theta0, omega0, alpha, L, c0, wI, S, D, n_chains = self._rows[k]
         theta = theta0 + D @ knee_q_rad
@@ -230,10 +312,21 @@ class MeasuredKneeDynamics:
         q_gen[..., 1:] += wI[..., None] * D
         out = S.T @ q_gen.reshape(-1, 3)
         if k in self._couple:
-            out = out + self._couple_value(k, cs, sn, alpha, pr)
+            if couple_slope:
+                out = out + self._couple_value(k, cs, sn, alpha, pr)
+            else:  # the couple at the row's accelerations, in c only (see the docstring)
+                out[:, :1] = out[:, :1] + self._couple_value(k, cs, sn, alpha, pr[:, :1])
         A = out[:, 1:]
         qdd0, qdd1 = self._qdd_knee[k]
         return A, out[:, 0] - A[:, 0] * qdd0 - A[:, 1] * qdd1
+
+
+def _world_map(tree) -> NDArray:
+    """``[c''_x; c''_y] = W [P; R]`` (and the COM positions from the root tip with
+    ``[cos; sin]``) of a tree's segments, (18, 18)."""
+    com_w = _com_coef(tree)
+    aw, bw = com_w[..., 0], com_w[..., 1]
+    return np.block([[aw, -bw], [bw, aw]])
 
 
 def _com_coef(chain) -> NDArray:

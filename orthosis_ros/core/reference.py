@@ -18,11 +18,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import fourbar as fb
-from .analysis import KNEE_COLUMNS
+from .analysis import KNEE_COLUMNS, gait_samples
 from .body import BodyModel
-from .closure import close_double_support
 from .dynamics import inverse_dynamics
-from .gait import GaitSpec, evaluate_gait
+from .gait import BaseMotion, GaitSpec
 from .kinematics import forward_kinematics
 
 __all__ = ["KNEES", "KNEE_INDEX", "ReferenceTable", "pinion_columns", "reference_table"]
@@ -47,6 +46,11 @@ class ReferenceTable:
     stance_right: NDArray[np.bool_] | None = None  # (n,) right toe is the root
     double_support: NDArray[np.bool_] | None = None  # (n,)
     rear_share: NDArray[np.float64] | None = None  # (n,) smooth load sharing, else None
+    #: rollover contact (else None): the root toe tip's world position (n, 2), the root toe's
+    #: motion and the feet's contact patches (n, 2, 2), as :class:`.gait.GaitSamples` has them
+    root: NDArray[np.float64] | None = None
+    base: BaseMotion | None = None
+    foot_patches_x_m: NDArray[np.float64] | None = None
 
 
 def pinion_columns(mechanism: fb.FourBarDesign, q: NDArray, qd: NDArray, qdd: NDArray,
@@ -81,16 +85,19 @@ def reference_table(body: BodyModel, gait: GaitSpec, mechanism: fb.FourBarDesign
         raise ValueError(
             f"rate_hz={rate_hz} gives {ticks} ticks per {gait.cycle_time_s} s cycle; "
             "it must be a whole number")
-    if gait.contact_model != "paper":
-        raise ValueError(f"the reference table needs the paper's contact model (the stance toe "
-                         f"flat); this gait uses {gait.contact_model!r}")
     t = np.arange(n) / rate_hz
-    g = close_double_support(body, evaluate_gait(gait, t))
-    kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root)
+    # either contact model: the paper's (loop closed in double support) or rollover (the
+    # root toe rolls and moves; its motion enters the kinematics)
+    g = gait_samples(body, gait, t)
+    kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
     dyn = inverse_dynamics(body, kin, g.stance_right, g.double_support, g.front_root,
-                           rear_share=g.rear_share)
+                           rear_share=g.rear_share, foot_patches_x_m=g.foot_patches_x_m)
     tau = dyn.torque_nm[:, KNEE_INDEX]
     ratio, speed, valid = pinion_columns(mechanism, g.q, g.qd, g.qdd, tau)
+    rolling = g.base is not None
     return ReferenceTable(float(rate_hz), t, g.q, g.qd, g.qdd, tau, ratio, speed, valid,
                           g.stance_right.copy(), g.double_support.copy(),
-                          None if g.rear_share is None else g.rear_share.copy())
+                          None if g.rear_share is None else g.rear_share.copy(),
+                          root=g.root.copy() if rolling else None,
+                          base=g.base if rolling else None,
+                          foot_patches_x_m=g.foot_patches_x_m if rolling else None)

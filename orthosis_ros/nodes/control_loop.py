@@ -258,7 +258,7 @@ class ControlLoopNode(LifecycleNode):
         device = load_device_option(lp["device_file"] or config_path("device.yaml"))
         rate = lp["rate_hz"]
         gp, dp, sp, vp = (self.p[n] for n in PARTS)
-        clock = GaitClock(gait, rate, gp["cycles"], running=bool(gp["autostart"]))
+        clock = GaitClock(gait, rate, gp["cycles"], running=bool(gp["autostart"]), body=body)
         controller = AssistController(body, gait, mech, rate,
                                       dynamics_node.DynamicsNode._config(dp), device=device)
         self.get_logger().info(dynamics_node.device_torque_line(controller))

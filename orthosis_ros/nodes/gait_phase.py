@@ -45,7 +45,8 @@ from ..ros.cdr_fields import Float64ArrayWriter
 from ..control.phase import (ESTIMATORS, EstimatorConfig, PhaseInput, ThighReference,
                              make_estimator)
 from ..core.body import load_body
-from ..core.gait import CONTACT_PHASES, evaluate_gait, load_gait
+from ..core.analysis import gait_samples
+from ..core.gait import CONTACT_PHASES, load_gait
 from ..core.time_scaling import phase_table
 from ..core.kinematics import JOINTS
 from ..ros.msg_conv import reference_msg
@@ -77,7 +78,8 @@ SPECS = {
                                  "gait"),
     "estimator": ParamSpec("clock", "phase source: clock (fixed playback) or an estimator "
                            "from the thigh IMU and foot switches: " + ", ".join(ESTIMATORS[1:])),
-    "body_file": ParamSpec("", "body YAML (estimator mode); empty: config/body.yaml"),
+    "body_file": ParamSpec("", "body YAML (estimator mode; a rollover gait's contact "
+                                "phases); empty: config/body.yaml"),
     "known_start": ParamSpec(False, "estimator mode: the wearer starts walking at the gait's "
                              "phase 0 with the gait (the agreed start posture), so the estimate "
                              "starts there, calibrated, instead of waiting for a heel strike"),
@@ -106,7 +108,9 @@ class GaitPhasePublisher(Node):
         # The gait is periodic and the ticks lie on one grid: evaluate it once, vectorised
         # (evaluating one sample costs ~0.5 ms, half of a 1 kHz period).
         t = np.arange(self.n_per_cycle) / self.p["rate_hz"]
-        g = evaluate_gait(self.gait, t)
+        # a rollover gait's contact phases come from where the body puts its feet
+        self.body = load_body(self.p["body_file"] or config_path("body.yaml"))
+        g = gait_samples(self.body, self.gait, t, close=False)
         contact = [float(CONTACT_PHASES.index(str(c))) for c in g.contact]
         self.rows = [(float(g.stance_right[k]), contact[k]) for k in range(self.n_per_cycle)]
         # Every tick's reference serialized once (exact CDR, bag.serialize_cdr; ~0.4 kB a
@@ -141,13 +145,13 @@ class GaitPhasePublisher(Node):
         if name not in ESTIMATORS:
             raise ValueError(f"gait_phase: estimator {name!r} unknown; allowed: "
                              f"{', '.join(ESTIMATORS)}")
-        body = load_body(self.p["body_file"] or config_path("body.yaml"))
+        body = self.body
         self.ptable = phase_table(body, self.gait)
         self.estimator = make_estimator(name, ThighReference.from_table(self.ptable, self.gait),
                                         EstimatorConfig(max_gap_s=SAMPLE_GAP_S))
         if self.p["known_start"]:
             self.estimator.set_known_start(0.0)
-        unit = evaluate_gait(self.gait.with_cycle_time(1.0), self.ptable.phase)
+        unit = gait_samples(body, self.gait.with_cycle_time(1.0), self.ptable.phase, close=False)
         self.phase_rows = [(float(sr), float(CONTACT_PHASES.index(str(c))))
                            for sr, c in zip(unit.stance_right, unit.contact)]
         self.contacts = (False, False, False, False)

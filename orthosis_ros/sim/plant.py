@@ -36,14 +36,16 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core.body import BodyModel
+from ..core.analysis import gait_samples
+from ..core.body import SEGMENTS, BodyModel
 from ..core.dynamics import equations_of_motion, inverse_dynamics
-from ..core.gait import GaitSpec, evaluate_gait
+from ..core.gait import BaseMotion, GaitSamples, GaitSpec
 from ..core.kinematics import JOINTS, build_chain, forward_kinematics
 from ..core.knee_dynamics import MeasuredKneeDynamics, core_knee_torque
 from ..core.reference import KNEE_INDEX, ReferenceTable
 
-__all__ = ["MotorConfig", "KneePlant", "knee_rows", "knee_acceleration", "winding_step"]
+__all__ = ["MotorConfig", "KneePlant", "knee_rows", "knee_rows_rolling", "knee_acceleration",
+           "winding_step"]
 
 _OTHERS = np.array([i for i in range(len(JOINTS)) if i not in KNEE_INDEX])
 
@@ -108,6 +110,67 @@ def knee_rows(body: BodyModel, chains: dict, q: NDArray, qd: NDArray, qdd_ref: N
     return A, c, solved
 
 
+def knee_rows_rolling(body: BodyModel, g: GaitSamples, q: NDArray, qd: NDArray
+                      ) -> tuple[NDArray, NDArray, NDArray]:
+    """:func:`knee_rows` for a rollover sample ``g`` (one row) at the state (q, q').
+
+    The loaded foot's toe keeps its reference motion: the rear (root) toe's, ``g.base``, or in
+    double support with smooth sharing once the front foot carries most of the load (rear share
+    under 0.5) the front toe's, from the reference kinematics. Single support solves both
+    knees, double support the loaded foot's knee (the other is marked unsolved, held by the
+    loop closure as in :func:`knee_rows`); the unsolved knee's acceleration enters the solved
+    row through ``A``'s off-diagonal term.
+
+    ``c`` is the core's torque at the reference accelerations less ``A q''_K,ref``. The core's
+    torques are affine in the knee accelerations but for the feet's centre-of-pressure couple,
+    so ``A`` comes from three evaluations of the trees'
+    :func:`orthosis_ros.core.dynamics.inverse_dynamics` (reference accelerations, and one knee's
+    raised by 1 rad/s^2 each): in double support ``s`` times the rear-rooted tree's plus
+    ``1 - s`` times the front-rooted tree's, without the couple (see
+    :meth:`orthosis_ros.core.knee_dynamics.MeasuredKneeDynamics.knee_rows`, ``couple_slope``).
+    """
+    qdd = np.repeat(g.qdd[:1], 3, axis=0)
+    qdd[1, KNEE_INDEX[0]] += 1.0
+    qdd[2, KNEE_INDEX[1]] += 1.0
+    rep = np.zeros(3, dtype=int)
+    sr, ds = g.stance_right[rep], g.double_support[rep]
+    share = None if g.rear_share is None else g.rear_share[rep]
+    double = bool(g.double_support[0])
+    front = double and share is not None and float(share[0]) < 0.5
+    if front:
+        # the front toe's reference motion: root of the kinematics
+        ref = forward_kinematics(body, g.q[:1], g.qd[:1], g.qdd[:1], g.stance_right[:1],
+                                 g.root[:1], base=g.base)
+        side = "left" if bool(g.stance_right[0]) else "right"
+        toe = SEGMENTS.index(f"{side}_toe")
+        tip = ref.select([f"{side}_tip"])[..., 0]  # (3, 1, 2)
+        base = BaseMotion(ref.theta[rep, toe], ref.omega[rep, toe], ref.alpha[rep, toe],
+                          tip[1][rep], tip[2][rep])
+        root, rooted = tip[0][rep], ~sr
+    else:
+        b = g.base
+        base = BaseMotion(b.angle[rep], b.rate[rep], b.acc[rep], b.vel[rep], b.acc_xy[rep])
+        root, rooted = g.root[rep], sr
+    kin = forward_kinematics(body, np.repeat(q[None], 3, axis=0), np.repeat(qd[None], 3, axis=0),
+                             qdd, rooted, root, base=base)
+    patches = None if g.foot_patches_x_m is None else g.foot_patches_x_m[rep]
+    tau = inverse_dynamics(body, kin, sr, ds, rear_share=share,
+                           foot_patches_x_m=patches).torque_nm[:, KNEE_INDEX]
+    lin = tau
+    if double and share is not None:
+        single = np.zeros(3, dtype=bool)
+        rear = inverse_dynamics(body, kin, sr, single).torque_nm[:, KNEE_INDEX]
+        fwd = inverse_dynamics(body, kin, ~sr, single).torque_nm[:, KNEE_INDEX]
+        lin = share[:, None] * rear + (1.0 - share[:, None]) * fwd
+    A = np.column_stack([lin[1] - lin[0], lin[2] - lin[0]])
+    c = tau[0] - A @ g.qdd[0, KNEE_INDEX]
+    if not double:
+        return A, c, np.array([True, True])
+    solved = np.zeros(2, dtype=bool)
+    solved[0 if bool(g.stance_right[0]) != front else 1] = True
+    return A, c, solved
+
+
 def knee_acceleration(body: BodyModel, chains: dict, q: NDArray, qd: NDArray, qdd_ref: NDArray,
                       tau_knee: NDArray, stance_right: bool, double: bool) -> NDArray:
     """Knee accelerations (2,) from :func:`knee_rows`; NaN where the loop closure holds it."""
@@ -137,17 +200,23 @@ class KneePlant:
         self.chains = {"right": build_chain(body, "right"), "left": build_chain(body, "left")}
         for leg in ("right", "left"):
             self.chains[("double", leg)] = build_chain(body, leg, hat_share=0.5, legs=(leg,))
-        g = evaluate_gait(gait, t0_s)
+        g = gait_samples(body, gait, t0_s, close=False)
         self.q = g.q[0, KNEE_INDEX].copy()
         self.qd = g.qd[0, KNEE_INDEX].copy()
         self.applied_torque_nm = np.zeros(2)
         self._rows = self._rows_dyn = None
+        self._rolling = False
         if table is not None:
             # the plant's reference is the gait itself (what gait/reference carries), on the
             # table's grid; the required torque is the table's
-            ref = evaluate_gait(gait, table.t_s)
-            self._rows_dyn = MeasuredKneeDynamics(body, ref)
-            rear = np.where(ref.stance_right, 0, 1)
+            ref = gait_samples(body, gait, table.t_s, close=False)
+            # rollover: the loaded foot is the root, and the knees integrate with their
+            # inertia alone (see knee_rows_rolling)
+            self._rolling = ref.base is not None
+            self._rows_dyn = MeasuredKneeDynamics(body, ref, root_at_load=self._rolling)
+            # the knee solved from its row in double support: the rear one, or the front one
+            # where the kinematics is rooted at the front foot (rollover, front share > 0.5)
+            rear = np.where(ref.stance_right ^ self._rows_dyn.front_rooted, 0, 1)
             self._rows = [tuple(float(x) for x in row) + (bool(d), int(r)) for row, d, r in zip(
                 np.column_stack([ref.q[:, KNEE_INDEX], ref.qd[:, KNEE_INDEX],
                                  ref.qdd[:, KNEE_INDEX], table.knee_torque_nm]),
@@ -164,7 +233,7 @@ class KneePlant:
         return k % len(self._rows)
 
     def _reference(self, t_s: float):
-        g = evaluate_gait(self.gait, t_s)
+        g = gait_samples(self.body, self.gait, t_s, close=False)
         tb = self.table
         if tb is not None:
             x = t_s * tb.rate_hz
@@ -186,7 +255,7 @@ class KneePlant:
     def step_tick(self, k: int, dt_s: float, device_torque_nm) -> NDArray:
         """:meth:`step` at tick ``k`` of the table: folded knee rows, plain-float integration."""
         (qr0, qr1, vr0, vr1, ar0, ar1, req0, req1, double, rear) = self._rows[k]
-        A, c = self._rows_dyn.knee_rows(k, self.q, self.qd)
+        A, c = self._rows_dyn.knee_rows(k, self.q, self.qd, couple_slope=not self._rolling)
         (a00, a01), (a10, a11) = A.tolist()
         c0, c1 = c.tolist()
         d0, d1 = float(device_torque_nm[0]), float(device_torque_nm[1])
@@ -205,11 +274,11 @@ class KneePlant:
                 acc0 = (r0 * a11 - a01 * r1) / det
                 acc1 = (a00 * r1 - a10 * r0) / det
             elif rear == 0:  # the rear knee's own row; the front one held by the loop
-                acc0 = r0 / a00
                 acc1 = ar1 + lkp * (qr1 - q1) + lkd * (vr1 - v1)
+                acc0 = (r0 - a01 * acc1) / a00  # a01 = 0 with the paper's equal split
             else:
                 acc0 = ar0 + lkp * (qr0 - q0) + lkd * (vr0 - v0)
-                acc1 = r1 / a11
+                acc1 = (r1 - a10 * acc0) / a11
             v0, v1 = v0 + h * acc0, v1 + h * acc1
             q0, q1 = q0 + h * v0, q1 + h * v1
             qr0, qr1 = qr0 + h * vr0 + 0.5 * h * h * ar0, qr1 + h * vr1 + 0.5 * h * h * ar1
@@ -231,16 +300,23 @@ class KneePlant:
         q[KNEE_INDEX], qd[KNEE_INDEX] = self.q, self.qd
         # M and h at the start of the control step; the substeps integrate the stiff patient
         # and loop spring-dampers with them held.
-        A, c, solved = knee_rows(self.body, self.chains, q, qd, g.qdd[0],
-                                 bool(g.stance_right[0]), bool(g.double_support[0]))
+        if g.base is not None:  # rollover contact: the root toe moves
+            A, c, solved = knee_rows_rolling(self.body, g, q, qd)
+        else:
+            A, c, solved = knee_rows(self.body, self.chains, q, qd, g.qdd[0],
+                                     bool(g.stance_right[0]), bool(g.double_support[0]))
         qdd_ref = g.qdd[0, KNEE_INDEX]
         for _ in range(n_sub):
             patient = self.patient_share * tau_req + self.patient_kp * (q_ref - self.q) \
                 + self.patient_kd * (qd_ref - self.qd)
             tau = device + patient
-            qdd = np.linalg.solve(A, tau - c)
             loop = qdd_ref + self.LOOP_KP * (q_ref - self.q) + self.LOOP_KD * (qd_ref - self.qd)
-            qdd = np.where(solved, qdd, loop)
+            if solved.all():
+                qdd = np.linalg.solve(A, tau - c)
+            else:  # the rear knee's row, with the front knee held by the loop
+                r = int(np.argmax(solved))
+                qdd = loop.copy()
+                qdd[r] = (tau[r] - c[r] - A[r, 1 - r] * loop[1 - r]) / A[r, r]
             self.qd = self.qd + h * qdd
             self.q = self.q + h * self.qd
             q_ref = q_ref + h * qd_ref + 0.5 * h * h * qdd_ref

@@ -1,0 +1,268 @@
+"""The control and simulation paths on a rollover-contact gait (issue 10 item 6).
+
+The reference table, the controller's folded measured-state knee dynamics, the simulated
+plant's knee rows and the monitor's measured ZMP/DBM, on ``config/gait_upright.yaml`` (heel
+strike, foot flat, heel rise, smooth load sharing) and on the measured treadmill table made to
+visit every contact phase (as ``test_dynamics_rollover.rollover_all``: heel only, flat, toe
+only, tip only, double). The independent reference is Pinocchio's RNEA on the whole-body tree
+on a planar base at the root toe tip driven with the reference toe motion (the measured knees
+move the body above the stance foot; the foot's contact with the floor keeps its reference
+motion), with the front foot's reaction as an external force in smooth double support
+(``test_dynamics_rollover.front_load_rnea``); the plant's fast path is held against its own
+core path, which takes the rows from three evaluations of the vectorised core.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from numpy.testing import assert_allclose
+
+from orthosis_ros.control.gait_clock import GaitClock
+from orthosis_ros.control.safety import MeasuredBalance, measured_balance
+from orthosis_ros.core import fourbar as fb
+from orthosis_ros.core.analysis import analyze_gait, gait_samples
+from orthosis_ros.core.body import load_body
+from orthosis_ros.core.device import body_with_device, device_parts, load_device
+from orthosis_ros.core.dynamics import inverse_dynamics
+from orthosis_ros.core.gait import CONTACT_PHASES, EVENTS, load_gait
+from orthosis_ros.core.gait_import import _read_csv, gait_from_table
+from orthosis_ros.core.kinematics import JOINTS, forward_kinematics
+from orthosis_ros.core.knee_dynamics import MeasuredKneeDynamics, core_knee_torque
+from orthosis_ros.core.reference import KNEE_INDEX, reference_table
+from orthosis_ros.sim.plant import KneePlant, knee_rows_rolling
+from test_dynamics_pinocchio import base_wrench_world, build_pin_chain, planar_base_state
+from test_dynamics_rollover import front_load_rnea, root_state
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config"
+BODY = load_body(CONFIG / "body.yaml")
+MECH = fb.load_mechanism(CONFIG / "mechanism_paper.yaml")
+UPRIGHT = load_gait(CONFIG / "gait_upright.yaml")
+TABLE = ROOT / "test" / "data" / "walking_trial_2d_gait_table.csv"
+DRESSED = body_with_device(BODY, list(device_parts(load_device(CONFIG / "device.yaml"), BODY,
+                                                   MECH)))
+
+
+def every_phase_gait():
+    """The measured table, made to visit every contact phase of the root foot (see
+    test_dynamics_rollover.rollover_all, the same construction)."""
+    data = _read_csv(TABLE)
+    smp = data["samples"]
+    pct = np.asarray(smp["percent"])
+    pitch = -np.asarray(smp["pelvis_tilt_deg"]) + np.asarray(smp["hip_flexion_deg"]) - \
+        np.asarray(smp["knee_flexion_deg"]) + np.asarray(smp["ankle_dorsiflexion_deg"])
+    data["ankle_offset_deg"] = float(pitch[(pct >= 6.0) & (pct <= 28.0)].mean())
+    pitch = pitch - data["ankle_offset_deg"]
+    smp["mtp_extension_deg"] = list(0.6 * np.maximum(0.0, -pitch - 3.0))
+    data.pop("events_percent", None)
+    data["stance_percent"] = 56.0
+    gait, _ = gait_from_table(data, where="variant")
+    return gait
+
+
+CASES = {"upright": (UPRIGHT, 200), "every_phase": (every_phase_gait(), 400)}
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def case(request):
+    gait, n = CASES[request.param]
+    t = np.arange(n) * gait.cycle_time_s / n
+    return request.param, gait, gait_samples(BODY, gait, t)
+
+
+def measured(g, k, rng):
+    """The reference row k with both knees' angle and rate moved (a measured state)."""
+    q, qd = g.q[k].copy(), g.qd[k].copy()
+    q[KNEE_INDEX] += rng.normal(0.0, 0.05, 2)
+    qd[KNEE_INDEX] += rng.normal(0.0, 0.3, 2)
+    return q, qd
+
+
+def pin_knees(body, g, k, q, qd):
+    """Pinocchio's knee torques (2,) at state (q, qd) with the root toe's reference motion."""
+    one = dataclasses.replace(_row(g, k), q=q[None], qd=qd[None])
+    kin = forward_kinematics(body, one.q, one.qd, one.qdd, one.stance_right, one.root,
+                             base=one.base)
+    a = SimpleNamespace(samples=one, kinematics=kin)
+    if not bool(g.double_support[k]):
+        side = "right" if g.stance_right[k] else "left"
+        pc = build_pin_chain(body, side, base="planar")
+        bq, bv, ba = planar_base_state(*root_state(a, 0))
+        tau = pin.rnea(pc.model, pc.model.createData(), pc.q_pin(q, bq), pc.v_pin(qd, bv),
+                       pc.v_pin(g.qdd[k], ba))
+        return pc.to_anatomical(tau)[KNEE_INDEX]
+    # smooth double support: the front foot's reaction at the core's centre of pressure (its
+    # position is the load model's choice; the rest is Pinocchio's)
+    dyn = inverse_dynamics(body, kin, one.stance_right, np.ones(1, dtype=bool),
+                           rear_share=one.rear_share, foot_patches_x_m=one.foot_patches_x_m)
+    tau, *_ = front_load_rnea(body, a, 0, dyn.cop_x_m[0])
+    return tau[KNEE_INDEX]
+
+
+@pytest.mark.parametrize("body", [BODY, DRESSED], ids=["bare", "with_device"])
+def test_measured_knee_dynamics_match_rnea_in_every_contact_phase(case, body):
+    """The controller's folded knee equations (MeasuredKneeDynamics) and the one-sample core
+    (core_knee_torque) at measured knee states, against Pinocchio, 1e-9 of the largest knee
+    torque, in every contact phase the gait has; at the reference state they are the table's."""
+    name, gait, g = case
+    phases = set(g.contact)
+    want = {"flat_foot", "double"} | ({"heel_only", "toe_only", "tip_only"}
+                                      if name == "every_phase" else set())
+    assert want <= phases, phases
+    assert g.base is not None and np.abs(g.base.vel).max() > 0  # the root toe tip moves
+    dyn = MeasuredKneeDynamics(body, g)
+    rng = np.random.default_rng(7)
+    rows = [int(k) for ph in sorted(phases)
+            for k in np.flatnonzero(g.contact == ph)[::max(1, (g.contact == ph).sum() // 6)]]
+    scale = 0.0
+    got, ref, core = [], [], []
+    for k in rows:
+        q, qd = measured(g, k, rng)
+        got.append(dyn.knee_torque(k, q[KNEE_INDEX], qd[KNEE_INDEX]))
+        ref.append(pin_knees(body, g, k, q, qd))
+        if name == "upright":
+            core.append(core_knee_torque(body, gait, float(g.t[k]), q[KNEE_INDEX],
+                                         qd[KNEE_INDEX])[3])
+    got, ref = np.array(got), np.array(ref)
+    scale = np.abs(ref).max()
+    assert_allclose(got, ref, rtol=1e-9, atol=1e-9 * scale)
+    if core:
+        assert_allclose(np.array(core), ref, rtol=1e-9, atol=1e-9 * scale)
+    a = analyze_gait(body, gait, t=g.t)
+    at_ref = np.array([dyn.knee_torque(k, g.q[k, KNEE_INDEX], g.qd[k, KNEE_INDEX])
+                       for k in range(g.t.size)])
+    assert_allclose(at_ref, a.torque_nm[:, KNEE_INDEX], rtol=0, atol=1e-9 * scale)
+
+
+def test_reference_table_of_the_upright_gait_is_the_analysis():
+    """reference_table (controller and driver) on the rollover gait: knee torque, ratio and
+    pinion speed equal analyze_gait's at the tick times; the toe motion is carried."""
+    tb = reference_table(BODY, UPRIGHT, MECH, 25.0)
+    a = analyze_gait(BODY, UPRIGHT, MECH, t=tb.t_s)
+    scale = np.abs(a.torque_nm[:, KNEE_INDEX]).max()
+    assert_allclose(tb.knee_torque_nm, a.torque_nm[:, KNEE_INDEX], rtol=0, atol=1e-9 * scale)
+    for i, side in enumerate(("right", "left")):
+        m = a.knees[side].mechanism
+        assert_allclose(tb.dknee_dpinion[:, i], m.dknee_dpinion, rtol=1e-12, atol=0)
+        assert_allclose(tb.pinion_speed_rad_s[:, i], m.pinion_speed_rad_s, rtol=1e-12, atol=0)
+    assert tb.base is not None and tb.root is not None and tb.foot_patches_x_m is not None
+    assert tb.valid.all()
+
+
+@pytest.mark.parametrize("which", ["single", "double_rear", "double_front"])
+def test_plant_fast_step_equals_core_step_on_rollover(which):
+    """The plant's tick path (folded rows) and core path (three core evaluations) from the
+    same measured state agree to 1e-9 rad/s^2; in double support the solved knee is the loaded
+    foot's (rear while it carries half or more, then the front's)."""
+    tb = reference_table(BODY, UPRIGHT, MECH, 100.0)
+    plant = KneePlant(BODY, UPRIGHT, tb)
+    share = tb.rear_share
+    if which == "single":
+        k = int(np.flatnonzero(~tb.double_support)[120])
+    elif which == "double_rear":
+        k = int(np.flatnonzero(tb.double_support & (share > 0.6))[5])
+    else:
+        k = int(np.flatnonzero(tb.double_support & (share < 0.4))[5])
+    assert plant._rows_dyn.front_rooted[k] == (which == "double_front")
+    dev = tb.knee_torque_nm[k] + np.random.default_rng(3).normal(0.0, 2.0, 2)
+    outs = []
+    for path in ("tick", "core"):
+        p = KneePlant(BODY, UPRIGHT, tb)
+        p.q = tb.q[k, KNEE_INDEX] + np.array([0.02, -0.015])
+        p.qd = tb.qd[k, KNEE_INDEX] + np.array([0.1, 0.05])
+        acc = (p.step_tick(k, 0.01, dev) if path == "tick"
+               else p.step_core(float(tb.t_s[k]), 0.01, dev))
+        outs.append((acc, p.q.copy(), p.qd.copy()))
+    for a, b in zip(outs[0], outs[1]):
+        assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+
+
+def test_plant_reproduces_the_reference_under_the_required_torque():
+    """Driven by the table's required torque, the plant's knees follow the rollover gait over
+    a cycle: the solved knee's row gives the reference acceleration at the reference state
+    (hand check of A q''_ref + c = tau_req), and the knees stay within 1 deg."""
+    tb = reference_table(BODY, UPRIGHT, MECH, 100.0)
+    g = gait_samples(BODY, UPRIGHT, tb.t_s)
+    for k in range(0, tb.t_s.size, 37):
+        A, c, solved = knee_rows_rolling(BODY, _row(g, k), g.q[k], g.qd[k])
+        lhs = A @ g.qdd[k, KNEE_INDEX] + c
+        assert_allclose(lhs[solved], tb.knee_torque_nm[k][solved], rtol=1e-9, atol=1e-7)
+    p = KneePlant(BODY, UPRIGHT, tb)
+    worst = 0.0
+    for k in range(tb.t_s.size):
+        p.step_tick(k, 0.01, tb.knee_torque_nm[k])
+        worst = max(worst, float(np.abs(p.q - tb.q[(k + 1) % tb.t_s.size, KNEE_INDEX]).max()))
+    assert worst < np.deg2rad(1.0)
+
+
+def _row(g, k):
+    """Row k of gait samples ``g`` as one-sample GaitSamples."""
+    sl = slice(k, k + 1)
+    out = {}
+    for f in dataclasses.fields(g):
+        v = getattr(g, f.name)
+        if isinstance(v, np.ndarray):
+            out[f.name] = v[sl]
+        elif v is None:
+            out[f.name] = None
+        else:  # BaseMotion
+            out[f.name] = type(v)(*(np.asarray(x)[sl] for x in dataclasses.astuple(v)))
+    return type(g)(**out)
+
+
+def test_measured_balance_on_rollover_matches_rnea_zmp():
+    """The monitor's measured ZMP/DBM on the rollover gait: the tick path equals the core path
+    at measured knees (1e-9 m), and in single support the ZMP is Pinocchio's ground wrench's
+    centre of pressure (moment about the origin over the vertical force); at the reference
+    knees the DBM is analyze_gait's."""
+    rate = 25.0
+    mb = MeasuredBalance(BODY, UPRIGHT, rate)
+    g = gait_samples(BODY, UPRIGHT, np.arange(200) / rate)
+    a = analyze_gait(BODY, UPRIGHT, t=g.t)
+    rng = np.random.default_rng(5)
+    for k in range(0, 200, 7):
+        q, qd = measured(g, k, rng)
+        z, dbm = mb.at_tick(k, q[KNEE_INDEX], qd[KNEE_INDEX])
+        zc, dbmc = measured_balance(BODY, UPRIGHT, float(g.t[k]), q[KNEE_INDEX], qd[KNEE_INDEX])
+        assert z == pytest.approx(zc, abs=1e-9) and dbm == pytest.approx(dbmc, abs=1e-9)
+        if not g.double_support[k]:
+            side = "right" if g.stance_right[k] else "left"
+            pc = build_pin_chain(BODY, side, base="planar")
+            one = _row(g, k)
+            one = dataclasses.replace(one, q=q[None], qd=qd[None])
+            kin = forward_kinematics(BODY, one.q, one.qd, one.qdd, one.stance_right, one.root,
+                                     base=one.base)
+            st = root_state(SimpleNamespace(samples=one, kinematics=kin), 0)
+            bq, bv, ba = planar_base_state(*st)
+            tau = pin.rnea(pc.model, pc.model.createData(), pc.q_pin(q, bq), pc.v_pin(qd, bv),
+                           pc.v_pin(g.qdd[k], ba))
+            f, m_o = base_wrench_world(tau[:3], st[3], st[0])
+            assert z == pytest.approx(m_o / f[1], abs=1e-9)
+        z0, dbm0 = mb.at_tick(k, g.q[k, KNEE_INDEX], g.qd[k, KNEE_INDEX])
+        assert dbm0 == pytest.approx(float(a.dbm_m[k]), abs=1e-9)
+
+
+def test_gait_clock_of_a_rollover_gait_follows_its_events():
+    """The clock's stance side and contact labels from the gait's events (hand calculation:
+    the right foot is the root from the left toe-off to the right toe-off, double support from
+    each heel strike to the other foot's toe-off); the paper-only evaluation is refused without
+    a body."""
+    rate = 100.0
+    clock = GaitClock(UPRIGHT, rate, body=BODY)
+    f = clock.t_grid_s / UPRIGHT.cycle_time_s
+    to_l, hs_l, to_r = (float(UPRIGHT.events[e]) for e in EVENTS)
+    right = (f >= to_l - 1e-9) & (f < to_r - 1e-9)
+    double = (f < to_l - 1e-9) | ((f >= hs_l - 1e-9) & (f < to_r - 1e-9))
+    rows = np.array(clock.rows)
+    assert_allclose(rows[:, 0], right.astype(float))
+    labels = np.array(CONTACT_PHASES)[rows[:, 1].astype(int)]
+    assert np.array_equal(labels == "double", double)
+    assert set(labels) <= set(CONTACT_PHASES)
+    with pytest.raises(ValueError, match="paper's contact model"):
+        GaitClock(UPRIGHT, rate)
