@@ -11,7 +11,8 @@ For each gait on the paper's body (config/body.yaml), with and without the ortho
 * the knees' continuous range (:func:`.gait_extremes.knee_extremes`) and, over it, the four-bar's
   dead-point margin (:func:`.fourbar.dead_point_margin`) and transmission-angle range, against
   the optimiser's margins (config/optimizer.yaml);
-* the pinion's peak torque and speed.
+* the pinion's peak torque and its peak speed between the samples
+  (:func:`.gait_extremes.pinion_speed_peak`) against the motor and gearhead's limit.
 
 Writes docs/figures/gait_upright_vs_reduced.png (joint angles, knee torque, DBM over the cycle).
 Run: ``.venv/bin/python benchmarks/compare_gaits.py [--no-figure]``.
@@ -31,6 +32,7 @@ from orthosis_ros.core.body import load_body
 from orthosis_ros.core.device import load_device
 from orthosis_ros.core.gait import load_gait
 from orthosis_ros.core.gait_metrics import GaitReport, report
+from orthosis_ros.core.optimizer_config import load_optimizer_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
@@ -91,6 +93,9 @@ def main() -> int:
     dead_deg = float(_find(opt, "dead_point_margin_deg"))
     mu_min = float(_find(opt, "min_transmission_angle_deg")) + float(
         _find(opt, "transmission_angle_margin_deg"))
+    motor = load_optimizer_config(CONFIG / "optimizer.yaml")
+    speed_rpm = motor.motor.pinion_speed_limit_rad_s * 60 / (2 * np.pi)
+    held_rpm = motor.held_pinion_speed_rad_s * 60 / (2 * np.pi)
     results = {}
     for name, path in GAITS.items():
         rep, a = report(body, load_gait(path), mech, load_device(CONFIG / "device.yaml"))
@@ -108,7 +113,9 @@ def main() -> int:
               f"paper's four-bar: dead-point margin {rep.dead_point_margin_deg:.2f} deg (need >= "
               f"{dead_deg:g}), transmission angle {rep.transmission_deg[0]:.1f}.."
               f"{rep.transmission_deg[1]:.1f} deg (optimiser's floor {mu_min:g})")
-        print(f"  pinion peak {rep.pinion_peak_nm:.2f} N m, {rep.pinion_peak_rpm:.1f} rpm")
+        print(f"  pinion peak {rep.pinion_peak_nm:.2f} N m, {rep.pinion_peak_rpm:.1f} rpm "
+              f"between the samples (bound +{rep.pinion_bound_rpm:.1e}); motor and gearhead "
+              f"{speed_rpm:.1f} rpm, held at {held_rpm:.1f} (optimiser's margin)")
     if not args.no_figure:
         _figure(results, margin_mm)
         print(f"\nwrote {FIGURE.relative_to(ROOT)}")

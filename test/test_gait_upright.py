@@ -18,9 +18,10 @@ from orthosis_ros.core.analysis import KNEE_COLUMNS, analyze_gait
 from orthosis_ros.core.body import load_body
 from orthosis_ros.core.gait import evaluate_gait, load_gait
 from orthosis_ros.core.gait_design_upright import GAIT_FILE, UprightGaitDesign, write_gait_yaml
-from orthosis_ros.core.gait_extremes import knee_extremes
+from orthosis_ros.core.gait_extremes import SIDES, knee_extremes, knee_states, pinion_speed_peak
 from orthosis_ros.core.gait_metrics import check_times, report, stance_masks
 from orthosis_ros.core.device import load_device
+from orthosis_ros.core.optimizer_config import load_optimizer_config
 from orthosis_ros.core.rollover import evaluate_rollover
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,9 +101,49 @@ def test_peak_knee_torque_is_near_the_papers(measured):
     assert rep.peak_knee_bare_nm == pytest.approx(118.5, rel=0.25)
 
 
+def test_pinion_speed_stays_under_the_motor_limit_between_the_samples(measured):
+    """The pinion's peak speed over the continuous cycle (gait_extremes.pinion_speed_peak,
+    refined between the 1 ms grid points) under the motor and gearhead's limit less the
+    optimiser's margin (config/optimizer.yaml: 151.5 rpm, held at 143.9); against a brute
+    0.05 ms grid over 40 ms around the peak through the four-bar's closed form directly."""
+    rep, _ = measured
+    cfg = load_optimizer_config(CONFIG / "optimizer.yaml")
+    held_rpm = cfg.held_pinion_speed_rad_s * 60 / (2 * np.pi)
+    assert held_rpm == pytest.approx(143.94, abs=0.01)
+    assert rep.pinion_peak_rpm + rep.pinion_bound_rpm <= held_rpm
+    peak = pinion_speed_peak(BODY, GAIT, MECH, 1e-3)
+    t = np.mod(peak.t_s + np.arange(-400, 401) * 5e-5, GAIT.cycle_time_s)
+    q, qd, qdd = knee_states(BODY, GAIT, t)
+    k = SIDES.index(peak.side)
+    brute = np.abs(fb.analyze(MECH, q[k], qd[k], qdd[k], np.zeros_like(q[k]))
+                   .pinion_speed_rad_s).max()
+    assert brute <= peak.peak_rad_s + peak.bound_rad_s + 1e-9
+    assert peak.peak_rad_s >= brute - 1e-3  # the refinement found the peak
+    # the old design's terminal swing, for reference, was over the limit itself (162.7 rpm)
+    assert rep.pinion_peak_rpm < 0.9 * cfg.motor.pinion_speed_limit_rad_s * 60 / (2 * np.pi)
+
+
+def test_stance_knee_over_the_whole_stance_is_its_pre_swing_flexion(measured):
+    """Heel strike to toe-off the knee exceeds 20 deg only in pre-swing (after the other heel
+    strike, as the load moves to the front foot), at up to 29.3 deg, with the knee torque there
+    at most a third of the peak: the 20 deg target holds over loading response and single
+    support (the crouch measure), not over the whole stance (see docs/paper-deviations.md)."""
+    rep, a = measured
+    s = a.samples
+    knee = np.rad2deg(s.q[:, KNEE_COLUMNS["right"]])
+    stance, loading = stance_masks(GAIT, s.cycle_fraction)
+    over = stance & (knee > 20.0)
+    assert not (over & loading).any()
+    assert float(s.cycle_fraction[over].min()) >= float(GAIT.events["left_heel_strike"])
+    assert rep.stance_knee_peak_deg == pytest.approx(knee[stance].max(), abs=1e-12)
+    tau = np.abs(a.knees["right"].knee_torque_nm)
+    assert tau[over].max() <= rep.peak_knee_nm / 3
+
+
 def test_controller_stack_refuses_it_with_a_clear_error():
-    """Why it is not the bringup default: the gait clock, assist, safety and plant evaluate the
-    paper's contact model only."""
+    """The body-free evaluation (gait.evaluate_gait) handles the paper's contact only; the
+    controller, plant and monitor place a rollover gait's feet with the body
+    (core.analysis.gait_samples; test_control_rollover)."""
     with pytest.raises(ValueError, match="paper's contact model"):
         evaluate_gait(GAIT, np.array([0.0]))
 

@@ -28,7 +28,14 @@ The defaults were found by Nelder-Mead over these parameters on the peak knee to
 penalties (stance knee above 19.5 deg from heel strike to the other heel strike, DBM under 30 mm,
 any knee under 12 deg or over 52 deg, the hip out of a leg's reach, the swing foot under 15 mm in
 mid-swing), evaluated on a 5 ms grid, then ``stance_knee_deg`` lowered by hand to 17.3 deg for
-margin; ``test/test_gait_upright.py`` holds the result on a 1 ms grid. The Akima knots are the
+margin. That design drove the paper's pinion to 162.7 rpm in terminal swing, over the motor and
+gearhead's 151.5 rpm (``config/optimizer.yaml``): the knee extends fast there, near the
+four-bar's dead point at 10.2 deg, where the pinion turns fastest per degree. ``swing_timing``
+(1.2951 -> 1.85) and ``swing_knee_min_deg`` (12.97 -> 13.5) were then set by hand to bring the
+pinion's peak between the samples (:func:`.gait_extremes.pinion_speed_peak`) to 135.9 rpm, under
+the optimiser's held 143.9 rpm (5 % margin), and the dead-point margin to 3.3 deg, with the
+stance knee, DBM and torque unchanged (``benchmarks/design_upright_gait.py`` searches the
+parameters under all of these). ``test/test_gait_upright.py`` holds the result on a 1 ms grid. The Akima knots are the
 inverse kinematics of the plan, written every ``knot_dt_s`` plus the contact switches.
 Run ``python -m orthosis_ros.core.gait_design_upright`` to rewrite the YAML.
 """
@@ -73,10 +80,15 @@ class UprightGaitDesign:
     hip_v_mid_m_s: float = 0.0297
     stance_knee_deg: float = 17.3  # the hip rides at this knee flexion over the stance ankle
     swing_lift_m: float = 0.0459  # ankle lift in early swing (the knee flexes as the foot leaves)
-    swing_timing: float = 1.2951  # the swing ankle's forward progress is ease(tau ** this)
+    # the swing ankle's forward progress is ease(tau ** this); 1.85 (searched 1.2951) slows the
+    # knee's extension in terminal swing near the four-bar's dead point (pinion 162.7 -> 135.9
+    # rpm, motor limit 151.5)
+    swing_timing: float = 1.85
     hip_blend_s: float = 1.4706  # the hip moves from one leg's circle to the other's over this
     hip_blend_delay_s: float = 0.0  # centred this long after heel strike
-    swing_knee_min_deg: float = 12.9678  # the swing ankle is kept within this knee's reach
+    # the swing ankle is kept within this knee's reach; 13.5 (searched 12.9678): further from
+    # the four-bar's dead point at 10.2 deg (margin 2.74 -> 3.34 deg)
+    swing_knee_min_deg: float = 13.5
     lean_deg: float = 9.002  # trunk forward from the vertical
     lean_cos_deg: float = -4.2533
     lean_sin_deg: float = 4.0326

@@ -31,17 +31,35 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from . import fourbar as fb
 from .analysis import KNEE_COLUMNS, gait_samples
 from .body import BodyModel
-from .gait import GaitSpec
+from .gait import EVENTS, GaitSpec
 
-__all__ = ["SIDES", "KneeExtremes", "check_grid", "knee_states", "knee_extremes"]
+__all__ = ["SIDES", "KneeExtremes", "PinionSpeedPeak", "event_times", "check_grid",
+           "knee_states", "knee_extremes", "pinion_speed_peak"]
 
 FloatArray = npt.NDArray[np.float64]
 SIDES: tuple[str, ...] = ("right", "left")
 _REFINE_POINTS = 401
 #: Knee-rate local maxima kept (besides the global one): those above this share of the peak.
 _RATE_PEAK_SHARE = 0.5
+
+
+def event_times(gait: GaitSpec) -> FloatArray:
+    """Contact switches of one cycle [s], sorted, in ``[0, T)``.
+
+    Paper contact: the start of each half cycle and its flat-foot and double-support
+    fractions. Rollover contact: both heel strikes and toe-offs (:data:`.gait.EVENTS`).
+    """
+    T = gait.cycle_time_s
+    if gait.contact_model == "rollover":
+        f = [0.0] + [float(gait.events[k]) for k in EVENTS]
+    else:
+        f = [0.0, 0.5 * gait.flat_foot_fraction, 0.5 * gait.double_support_fraction]
+    f = np.mod(np.array(f + [x + 0.5 for x in f]), 1.0)
+    t = np.unique(np.round(f * T, 9))
+    return t[t < T]
 
 
 def check_grid(gait: GaitSpec, dt_s: float) -> FloatArray:
@@ -64,9 +82,7 @@ def check_grid(gait: GaitSpec, dt_s: float) -> FloatArray:
     half = gait.half_cycle_s
     uniform = np.arange(int(np.ceil(period / dt_s))) * dt_s
     knots = np.asarray(gait.knot_time_s, dtype=float)
-    switches = np.array([f * half for f in (0.0, gait.flat_foot_fraction,
-                                            gait.double_support_fraction)])
-    switches = np.concatenate([switches, switches + half])
+    switches = event_times(gait)  # either contact model's
     # the phase label flips at the switch: its left limit is the other phase's end
     before = switches - min(1e-9, 1e-3 * dt_s)
     t = np.concatenate([uniform, knots, knots + half, switches, before])
@@ -200,3 +216,115 @@ def knee_extremes(body: BodyModel, gait: GaitSpec, grid_dt_s: float = 1e-3) -> K
         angle_bound_rad=accel * h * h / 8.0,
         rate_bound_rad_s=accel * h / 2.0,
     )
+
+
+@dataclass(frozen=True)
+class PinionSpeedPeak:
+    """The pinion's largest speed over the continuous cycle (both knees).
+
+    Attributes
+    ----------
+    grid_dt_s : float
+        Uniform step of the check grid [s].
+    t_s : float
+        Time of the peak [s], in ``[0, T)``.
+    side : str
+        Knee of the peak (:data:`SIDES`).
+    peak_rad_s : float
+        ``|pinion speed|`` at the peak [rad/s] (after refinement).
+    grid_peak_rad_s : float
+        The same on the check grid alone [rad/s].
+    knee_angle_rad : float
+        The knee's angle at the peak [rad].
+    bound_rad_s : float
+        How far the true peak may lie above :attr:`peak_rad_s`: ``B (h / 200)^2 / 8`` with
+        ``B`` the largest ``|d^2 w / dt^2|`` of the refined points' second differences
+        around the peaks (an estimate, not a proof; see :func:`pinion_speed_peak`).
+    """
+
+    grid_dt_s: float
+    t_s: float
+    side: str
+    peak_rad_s: float
+    grid_peak_rad_s: float
+    knee_angle_rad: float
+    bound_rad_s: float
+
+    @property
+    def peak_rpm(self) -> float:
+        return self.peak_rad_s * 60.0 / (2.0 * np.pi)
+
+
+def _pinion_speed(mech: fb.FourBarDesign, q: FloatArray, qd: FloatArray,
+                  qdd: FloatArray) -> FloatArray:
+    """Pinion speeds (2, N) [rad/s] of both knees' states; inf where the four-bar does not
+    assemble (the speed is then unbounded near the dead point)."""
+    out = np.empty_like(q)
+    for k in range(q.shape[0]):
+        m = fb.analyze(mech, q[k], qd[k], qdd[k], np.zeros_like(q[k]))
+        out[k] = np.where(m.valid, m.pinion_speed_rad_s, np.inf)
+    return out
+
+
+def pinion_speed_peak(body: BodyModel, gait: GaitSpec, mech: fb.FourBarDesign,
+                      grid_dt_s: float = 1e-3) -> PinionSpeedPeak:
+    """The pinion's largest ``|speed|`` between the samples, both knees.
+
+    The pinion speed is the knee rate over the four-bar's ratio, ``w = q' / (d knee /
+    d pinion)(q)``, largest where the knee moves fast near a dead point: it is checked on
+    :func:`check_grid` (every knot and contact switch on both sides), and each local peak of
+    ``|w|`` above half the largest is refined on 401 points over its two neighbouring
+    intervals (step ``h / 200``), as :func:`knee_extremes` does for the knee rate. At a peak
+    ``w' = 0``, so the refined value is at most ``B (h / 200)^2 / 8`` below the true one,
+    ``B`` bounding ``|w''|`` there; ``B`` is estimated from the refined points' second
+    differences (:attr:`PinionSpeedPeak.bound_rad_s`).
+
+    Parameters
+    ----------
+    body, gait : the body and gait (either contact model).
+    mech : the four-bar.
+    grid_dt_s : float
+        Step of the check grid [s].
+
+    Returns
+    -------
+    PinionSpeedPeak
+        ``peak_rad_s`` is inf if the four-bar does not assemble somewhere on the grid.
+    """
+    t = check_grid(gait, grid_dt_s)
+    period = gait.cycle_time_s
+    q, qd, qdd = knee_states(body, gait, t)
+    w = np.abs(_pinion_speed(mech, q, qd, qdd))
+    n = t.size
+    h = float(np.max(np.diff(np.concatenate([t, [t[0] + period]]))))
+    k_best, i_best = np.unravel_index(int(np.argmax(w)), w.shape)
+    grid_peak = float(w[k_best, i_best])
+    if not np.isfinite(grid_peak):
+        return PinionSpeedPeak(float(grid_dt_s), float(t[i_best]), SIDES[k_best], np.inf,
+                               np.inf, float(q[k_best, i_best]), np.inf)
+    cands = []
+    for k in range(len(SIDES)):
+        peaks = _local_peaks(w[k])
+        keep = peaks[w[k, peaks] >= _RATE_PEAK_SHARE * w.max()]
+        cands += [(k, int(i)) for i in keep]
+    lo = np.array([t[(i - 1) % n] - (period if i == 0 else 0.0) for _, i in cands])
+    hi = np.array([t[(i + 1) % n] + (period if i == n - 1 else 0.0) for _, i in cands])
+    frac = np.linspace(0.0, 1.0, _REFINE_POINTS)
+    fine_t = np.mod(lo[:, None] + (hi - lo)[:, None] * frac, period).ravel()
+    fq, fqd, fqdd = knee_states(body, gait, fine_t)
+    fw = np.abs(_pinion_speed(mech, fq, fqd, fqdd))
+    best = (grid_peak, float(t[i_best]), k_best, float(q[k_best, i_best]))
+    curv = 0.0
+    for c, (k, i) in enumerate(cands):
+        sl = slice(c * _REFINE_POINTS, (c + 1) * _REFINE_POINTS)
+        j = int(np.argmax(fw[k, sl]))
+        if fw[k, sl][j] > best[0]:
+            best = (float(fw[k, sl][j]), float(fine_t[sl][j]), k, float(fq[k, sl][j]))
+        step = (hi[c] - lo[c]) / (_REFINE_POINTS - 1)
+        seg = fw[k, sl]
+        if np.all(np.isfinite(seg)):
+            curv = max(curv, float(np.max(np.abs(np.diff(seg, 2)))) / step**2)
+    return PinionSpeedPeak(
+        grid_dt_s=float(grid_dt_s), t_s=best[1], side=SIDES[best[2]], peak_rad_s=best[0],
+        grid_peak_rad_s=grid_peak, knee_angle_rad=best[3],
+        bound_rad_s=curv * (h / (_REFINE_POINTS - 1) * 2) ** 2 / 8.0)

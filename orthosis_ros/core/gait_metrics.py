@@ -6,7 +6,9 @@ knee's peak flexion (heel strike to toe-off, and over loading and single support
 the other heel strike: the crouch measure) with the Taylor bound ``A h^2 / 8`` on what the grid
 can miss, the minimum DBM, the knees' continuous range (:func:`.gait_extremes.knee_extremes`)
 and over it the four-bar's dead-point margin and transmission-angle range, and the pinion's peak
-torque and speed. ``benchmarks/compare_gaits.py`` prints it for the crouch and upright gaits.
+torque and speed (the speed refined between the grid points,
+:func:`.gait_extremes.pinion_speed_peak`). ``benchmarks/compare_gaits.py`` prints it for the
+crouch and upright gaits.
 """
 
 from __future__ import annotations
@@ -20,8 +22,8 @@ from . import fourbar as fb
 from .analysis import KNEE_COLUMNS, GaitAnalysis, analyze_gait
 from .body import BodyModel
 from .device import DeviceSpec, body_with_device, device_parts
-from .gait import EVENTS, GaitSpec
-from .gait_extremes import knee_extremes
+from .gait import GaitSpec
+from .gait_extremes import event_times, knee_extremes, pinion_speed_peak
 
 __all__ = ["GRID_DT_S", "GaitReport", "event_times", "check_times", "stance_masks", "report"]
 
@@ -45,20 +47,8 @@ class GaitReport:
     dead_point_margin_deg: float
     transmission_deg: tuple[float, float]
     pinion_peak_nm: float
-    pinion_peak_rpm: float
-
-
-def event_times(gait: GaitSpec) -> np.ndarray:
-    """Right heel strike, left toe-off, left heel strike, right toe-off (s) and the mirror."""
-    T = gait.cycle_time_s
-    if gait.contact_model == "rollover":
-        f = [0.0] + [float(gait.events[k]) for k in EVENTS]
-    else:
-        h = 0.5
-        f = [0.0, h * gait.flat_foot_fraction, h * gait.double_support_fraction, h]
-        f = f + [h + x for x in f[1:3]]
-    f = np.mod(np.array(f + [x + 0.5 for x in f]), 1.0)
-    return np.unique(np.round(f * T, 9))
+    pinion_peak_rpm: float  # between the samples (gait_extremes.pinion_speed_peak)
+    pinion_bound_rpm: float  # how far the true peak may lie above it
 
 
 def check_times(gait: GaitSpec, dt_s: float = GRID_DT_S) -> np.ndarray:
@@ -104,6 +94,8 @@ def report(body: BodyModel, gait: GaitSpec, mech: fb.FourBarDesign,
     mu = np.minimum(mu, 180.0 - mu)  # distance from the line-up, as the optimiser checks it
     pin_t = max(np.nanmax(np.abs(a.knees[k].mechanism.pinion_torque_nm)) for k in a.knees)
     pin_w = max(np.nanmax(np.abs(a.knees[k].mechanism.pinion_speed_rad_s)) for k in a.knees)
+    peak = pinion_speed_peak(use, gait, mech, GRID_DT_S)
+    rpm = 60 / (2 * math.pi)
     i = int(np.argmin(a.dbm_m))
     rep = GaitReport(
         peak_knee_nm=max(float(np.max(np.abs(a.knees[k].knee_torque_nm))) for k in a.knees),
@@ -118,6 +110,7 @@ def report(body: BodyModel, gait: GaitSpec, mech: fb.FourBarDesign,
         dead_point_margin_deg=math.degrees(float(fb.dead_point_margin(mech, lo, hi))),
         transmission_deg=(float(np.nanmin(mu)), float(np.nanmax(mu))),
         pinion_peak_nm=float(pin_t),
-        pinion_peak_rpm=float(pin_w * 60 / (2 * math.pi)),
+        pinion_peak_rpm=float(max(pin_w, peak.peak_rad_s) * rpm),
+        pinion_bound_rpm=float(peak.bound_rad_s * rpm),
     )
     return rep, a
