@@ -266,3 +266,60 @@ def test_gait_clock_of_a_rollover_gait_follows_its_events():
     assert set(labels) <= set(CONTACT_PHASES)
     with pytest.raises(ValueError, match="paper's contact model"):
         GaitClock(UPRIGHT, rate)
+
+
+def test_control_loop_runs_the_rollover_gait_and_its_feed_forward_is_the_cores():
+    """The in-process control loop (gait clock, assist, driver guard and plant, safety
+    evaluation) over one cycle of the upright gait at 100 Hz: every tick's feed-forward is
+    analyze_gait's knee torque at the tick (1e-9 N m), the contact index is the clock's,
+    the knees track within 1.5 deg, and each evaluated ZMP/DBM is the core's measured_balance at
+    the delivered reading. (The DBM's margin is a property of the gait, not asserted here:
+    see test_gait_upright.)"""
+    from functools import partial
+
+    from orthosis_ros.control.assist import AssistController, ControllerConfig
+    from orthosis_ros.control.drive import Drive, guard_config
+    from orthosis_ros.control.driver_guard import DriverGuard
+    from orthosis_ros.control.loop import COL, ControlLoop, ObservationRing
+    from orthosis_ros.control.safety import SafetyLimits, SafetyLogic
+    from orthosis_ros.sim.plant import MotorConfig, winding_step
+    from orthosis_ros.sim.sensors import SensorFaults
+    from test_control_loop import DRIVER_P
+
+    rate = 100.0
+    table = reference_table(BODY, UPRIGHT, MECH, rate)
+    vp = dict(DRIVER_P, rate_hz=rate)
+    drive = Drive(vp, table, DriverGuard(guard_config(vp)), KneePlant(BODY, UPRIGHT, table),
+                  SensorFaults(vp, 0), partial(winding_step, MotorConfig()), np.full(2, 25.0))
+    sp = {"stale_periods": 10, "heartbeat_period_s": 0.01, "diagnostics_period_s": 1.0,
+          "overrun_fault_periods": 10}
+    clock = GaitClock(UPRIGHT, rate, cycles=1, body=BODY)
+    loop = ControlLoop(clock, AssistController(BODY, UPRIGHT, MECH, rate, ControllerConfig()),
+                       drive, SafetyLogic(SafetyLimits(dbm_margin_m=-1.0, dbm_warn_m=-1.0,
+                                                       escalate_after=100)),
+                       MeasuredBalance(BODY, UPRIGHT, rate), sp, ObservationRing(4096))
+    now = [0.0]
+    loop._now = lambda: now[0]
+    n = clock.n_per_cycle
+    for i in range(n):
+        now[0] = i / rate
+        assert loop.step(i * 10_000_000)
+    r = np.array(list(loop.ring.take()), dtype=float)[:n]
+    a = analyze_gait(BODY, UPRIGHT, t=r[:, COL["t_cycle_s"]])
+    scale = np.abs(a.torque_nm[:, KNEE_INDEX]).max()
+    assert_allclose(r[:, [COL["ff_r"], COL["ff_l"]]], a.torque_nm[:, KNEE_INDEX], rtol=0,
+                    atol=1e-9 * scale)
+    assert_allclose(r[:, COL["contact_index"]], np.array(clock.rows)[:, 1])
+    assert loop.log == []
+    meas = r[:, COL["n_delivered"]] > 0
+    err = np.abs(r[meas][:, [COL["meas_q_r"], COL["meas_q_l"]]]
+                 - r[meas][:, [COL["q_ref_r"], COL["q_ref_l"]]])
+    assert err.max() < np.deg2rad(1.5)
+    ev = np.flatnonzero(r[:, COL["evaluated"]] > 0)
+    assert ev.size > n // 2
+    for k in ev[::25]:
+        z, dbm = measured_balance(BODY, UPRIGHT, float(r[k, COL["t_cycle_s"]]),
+                                  r[k, [COL["meas_q_r"], COL["meas_q_l"]]],
+                                  r[k, [COL["meas_qd_r"], COL["meas_qd_l"]]])
+        assert r[k, COL["zmp_x_m"]] == pytest.approx(z, abs=1e-9)
+        assert r[k, COL["dbm_m"]] == pytest.approx(dbm, abs=1e-9)
