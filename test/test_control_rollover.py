@@ -323,3 +323,16 @@ def test_control_loop_runs_the_rollover_gait_and_its_feed_forward_is_the_cores()
                                   r[k, [COL["meas_qd_r"], COL["meas_qd_l"]]])
         assert r[k, COL["zmp_x_m"]] == pytest.approx(z, abs=1e-9)
         assert r[k, COL["dbm_m"]] == pytest.approx(dbm, abs=1e-9)
+
+
+def test_the_estimator_and_wearer_refuse_a_rollover_gait_in_one_line():
+    """Not done for rollover contact: the phase estimators and the simulated wearer assume the
+    paper's contact phases (foot switches, heel-strike phases); the phase table both build on
+    refuses the gait naming what to do instead."""
+    from orthosis_ros.core.time_scaling import phase_table
+    from orthosis_ros.sim.wearer import Wearer
+
+    for build in (lambda: phase_table(BODY, UPRIGHT), lambda: Wearer(BODY, UPRIGHT)):
+        with pytest.raises(ValueError, match="paper's contact only") as err:
+            build()
+        assert "--paper-clock" in str(err.value) and "\n" not in str(err.value)

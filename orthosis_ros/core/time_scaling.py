@@ -124,10 +124,18 @@ def phase_table(body: BodyModel, gait: GaitSpec, n: int = 4000) -> PhaseTable:
     Raises
     ------
     ValueError
-        If ``n`` is below 16.
+        If ``n`` is below 16, or the gait's contact model is not the paper's (the estimators
+        and the wearer assume its phases).
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 16:
         raise ValueError(f"phase table: n must be an integer >= 16, got {n!r}")
+    if gait.contact_model != "paper":
+        # the estimators' contact events and the wearer's foot switches are the paper's phases
+        raise ValueError(
+            f"the gait-phase estimator and the simulated wearer model the paper's contact only; "
+            f"this gait ({gait.source or 'no source'}) uses {gait.contact_model!r} contact: "
+            "play it on the clock (orthosis bringup --paper-clock, or estimator clock and no "
+            "wearer)")
     unit = gait.with_cycle_time(1.0)
     phase = np.arange(n) / n
     at = _phase_columns(body, unit, phase)

@@ -223,13 +223,17 @@ class SimDriver(LifecycleNode):
             except ValueError as exc:
                 self.get_logger().error(f"cadence_schedule: {exc}")
                 return TransitionCallbackReturn.FAILURE
-            self.wearer = Wearer(
-                body, gait, schedule, stride_cv=p["stride_cv"],
-                rng=np.random.default_rng(p["wearer_seed"]),
-                sensors=SensorConfig() if p["sensor_noise"] else SensorConfig.ideal(),
-                plant_kwargs=dict(patient_share=p["patient_share"],
-                                  patient_kp_nm_per_rad=p["patient_kp_nm_per_rad"],
-                                  patient_kd_nm_s_per_rad=p["patient_kd_nm_s_per_rad"]))
+            try:
+                self.wearer = Wearer(
+                    body, gait, schedule, stride_cv=p["stride_cv"],
+                    rng=np.random.default_rng(p["wearer_seed"]),
+                    sensors=SensorConfig() if p["sensor_noise"] else SensorConfig.ideal(),
+                    plant_kwargs=dict(patient_share=p["patient_share"],
+                                      patient_kp_nm_per_rad=p["patient_kp_nm_per_rad"],
+                                      patient_kd_nm_s_per_rad=p["patient_kd_nm_s_per_rad"]))
+            except ValueError as exc:  # a gait the wearer model cannot walk (rollover)
+                self.get_logger().error(f"wearer: {exc}")
+                return TransitionCallbackReturn.FAILURE
             self.plant = self.wearer.start_plant()
             self.wearer_last_ns = None
             self.contact_writer = Float64ArrayWriter(CONTACT_LABELS, "foot_contact")
