@@ -5,7 +5,8 @@ Nelder-Mead over :class:`UprightGaitDesign`'s shape parameters (cycle time and s
 the paper's 8 s and 780 mm), with penalties on, measured on a ``--grid-ms`` grid through every
 knot and event on both sides (:func:`.gait_metrics.check_times`):
 
-* the right knee's flexion over the whole stance, heel strike to toe-off, above ``--knee-max``;
+* the right knee's flexion over the whole stance, heel strike to toe-off (or with
+  ``--knee-over loading`` to the other heel strike), above ``--knee-max``;
 * the pinion speed above ``--rpm-max`` (the motor's 151.5 rpm less a margin);
 * the four-bar's dead-point margin under ``--dead-min`` and any knee outside the rocker range;
 * the DBM under ``--dbm-min`` (with the device; the monitor warns under 30 mm);
@@ -72,7 +73,10 @@ def evaluate(body, use, mech, d: UprightGaitDesign, args, detail=False):
     col = KNEE_COLUMNS["right"]
     knee = np.rad2deg(s.q[:, col])
     to_r = float(gait.events["right_toe_off"])
-    stance_knee = float(knee[f < to_r].max())
+    # the whole stance (heel strike to toe-off) or loading and single support only (to the
+    # other heel strike, the crouch measure)
+    end = to_r if args.knee_over == "stance" else float(gait.events["left_heel_strike"])
+    stance_knee = float(knee[f < end].max())
     lo_deg, hi_deg = float(np.rad2deg(s.q[:, list(KNEE_COLUMNS.values())]).min()), float(
         np.rad2deg(s.q[:, list(KNEE_COLUMNS.values())]).max())
     peak = max(float(np.max(np.abs(a.knees[k].knee_torque_nm))) for k in a.knees)
@@ -112,6 +116,9 @@ def main() -> int:
     p.add_argument("--iters", type=int, default=800)
     p.add_argument("--grid-ms", type=float, default=10.0)
     p.add_argument("--knee-max", type=float, default=19.0)
+    p.add_argument("--knee-over", choices=("stance", "loading"), default="stance",
+                   help="where --knee-max holds: heel strike to toe-off, or to the other heel "
+                        "strike")
     p.add_argument("--rpm-max", type=float, default=138.0)
     p.add_argument("--dead-min", type=float, default=2.5)
     p.add_argument("--dbm-min", type=float, default=38.0)

@@ -336,3 +336,28 @@ def test_the_estimator_and_wearer_refuse_a_rollover_gait_in_one_line():
         with pytest.raises(ValueError, match="paper's contact only") as err:
             build()
         assert "--paper-clock" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_reprocess_of_a_rollover_run_is_the_monitors_and_controllers_core():
+    """reprocess (bags) on the rollover gait at measured knees: the knee torques are the
+    controller's core (core_knee_torque), the ZMP/DBM the monitor's (measured_balance), and at
+    the reference knees everything is analyze_gait's."""
+    from orthosis_ros.recording.reprocess import MeasuredStates, reprocess_states
+
+    t = np.arange(0, UPRIGHT.cycle_time_s, 0.17)
+    g = gait_samples(BODY, UPRIGHT, t)
+    rng = np.random.default_rng(9)
+    kq = g.q[:, KNEE_INDEX] + rng.normal(0.0, 0.03, (t.size, 2))
+    kqd = g.qd[:, KNEE_INDEX] + rng.normal(0.0, 0.2, (t.size, 2))
+    n = np.arange(t.size)
+    out = reprocess_states(BODY, UPRIGHT, MECH, MeasuredStates(n, n, t, kq, kqd, 0))
+    for i in range(0, t.size, 5):
+        ref = core_knee_torque(BODY, UPRIGHT, float(t[i]), kq[i], kqd[i])[3]
+        assert_allclose(out.torque_nm[i, KNEE_INDEX], ref, rtol=1e-9, atol=1e-9)
+        z, dbm = measured_balance(BODY, UPRIGHT, float(t[i]), kq[i], kqd[i])
+        assert out.table[i, -1] == pytest.approx(dbm, abs=1e-12)
+    at_ref = reprocess_states(BODY, UPRIGHT, MECH, MeasuredStates(
+        n, n, t, g.q[:, KNEE_INDEX], g.qd[:, KNEE_INDEX], 0))
+    a = analyze_gait(BODY, UPRIGHT, MECH, t=t)
+    assert_allclose(at_ref.torque_nm, a.torque_nm, rtol=0, atol=1e-9)
+    assert_allclose(at_ref.table[:, -1], a.dbm_m, rtol=0, atol=1e-12)

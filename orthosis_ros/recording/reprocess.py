@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from . import bag
 from ..core import fourbar as fb
-from ..core.analysis import COPPER_LOSS_K_W_PER_NM2, KNEE_COLUMNS
+from ..core.analysis import COPPER_LOSS_K_W_PER_NM2, KNEE_COLUMNS, gait_samples
 from ..core.body import BodyModel
 from ..core.closure import close_double_support
 from ..core.dynamics import inverse_dynamics
@@ -354,14 +354,25 @@ def reprocess_states(body: BodyModel, gait: GaitSpec, mechanism: fb.FourBarDesig
     virtual work through the four-bar (eq. 11), motor electrical power ``tau_p w_p + K tau_p^2``
     (eq. 10), ZMP (eq. 12) and DBM against the support polygon (eq. 13).
     """
-    g = close_double_support(body, evaluate_gait(gait, states.t_cycle_s))
+    if gait.contact_model == "rollover":
+        # the root toe keeps its reference motion at the measured knees, the feet their
+        # reference patches and support polygon (as the controller and the monitor have it)
+        g = gait_samples(body, gait, states.t_cycle_s)
+    else:
+        g = close_double_support(body, evaluate_gait(gait, states.t_cycle_s))
     q, qd = g.q.copy(), g.qd.copy()
     q[:, _KNEES] = states.knee_q_rad
     qd[:, _KNEES] = states.knee_qd_rad_s
-    kin = forward_kinematics(body, q, qd, g.qdd, g.stance_right, g.root)
-    tau = inverse_dynamics(body, kin, g.stance_right, g.double_support).torque_nm
+    kin = forward_kinematics(body, q, qd, g.qdd, g.stance_right, g.root, base=g.base)
+    if g.base is not None:
+        tau = inverse_dynamics(body, kin, g.stance_right, g.double_support,
+                               rear_share=g.rear_share,
+                               foot_patches_x_m=g.foot_patches_x_m).torque_nm
+        lo, hi = g.support_x_m[:, 0], g.support_x_m[:, 1]
+    else:
+        tau = inverse_dynamics(body, kin, g.stance_right, g.double_support).torque_nm
+        lo, hi = support_polygon(body, g.contact, g.root[:, 0], g.front_root[:, 0])
     z = zmp_x(body, kin)
-    lo, hi = support_polygon(body, g.contact, g.root[:, 0], g.front_root[:, 0])
     dbm = dynamic_balance_margin(z, lo, hi)
     pin_tau = np.empty((q.shape[0], 2))
     pin_speed = np.empty_like(pin_tau)
