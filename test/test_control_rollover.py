@@ -361,3 +361,27 @@ def test_reprocess_of_a_rollover_run_is_the_monitors_and_controllers_core():
     a = analyze_gait(BODY, UPRIGHT, MECH, t=t)
     assert_allclose(at_ref.torque_nm, a.torque_nm, rtol=0, atol=1e-9)
     assert_allclose(at_ref.table[:, -1], a.dbm_m, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("gait", [UPRIGHT, load_gait(CONFIG / "gait_reduced.yaml")],
+                         ids=["upright", "crouch"])
+def test_measured_state_feed_forward_wears_the_device_as_the_table_does(gait):
+    """With a device the controller's table is the dressed body's; its measured-state fast
+    path must be too: at the reference knees the feed-forward is the table's, and at measured
+    knees it is core_knee_torque on the dressed body (it was the bare body's, ~8 N m low at the
+    crouch gait's peak)."""
+    from orthosis_ros.control.assist import AssistController, ControllerConfig
+
+    device = load_device(CONFIG / "device.yaml")
+    ctl = AssistController(BODY, gait, MECH, 25.0, ControllerConfig(use_measured_state=True),
+                           device=device)
+    tb = ctl.table
+    rng = np.random.default_rng(2)
+    for k in range(0, tb.t_s.size, 11):
+        c = ctl.step(float(tb.t_s[k]), tb.q[k, KNEE_INDEX], tb.qd[k, KNEE_INDEX])
+        assert_allclose(c.feedforward_torque_nm, tb.knee_torque_nm[k], rtol=0, atol=1e-9)
+        kq = tb.q[k, KNEE_INDEX] + rng.normal(0.0, 0.04, 2)
+        kqd = tb.qd[k, KNEE_INDEX] + rng.normal(0.0, 0.3, 2)
+        c = ctl.step(float(tb.t_s[k]), kq, kqd)
+        ref = core_knee_torque(ctl.body, gait, float(tb.t_s[k]), kq, kqd)[3]
+        assert_allclose(c.feedforward_torque_nm, ref, rtol=1e-9, atol=1e-9)

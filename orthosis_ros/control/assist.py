@@ -155,7 +155,8 @@ class AssistController:
         self.table = reference_table(self.body, gait, mechanism, rate_hz)
         self._n = self.table.t_s.size
         self._rate = self.table.rate_hz
-        self._measured = MeasuredKneeDynamics(body, self.table)
+        # the measured-state path on the body the table is of (with a device: dressed)
+        self._measured = MeasuredKneeDynamics(self.body, self.table)
         self._rows_from_table()
 
     @staticmethod
