@@ -27,7 +27,7 @@ from orthosis_ros.control.gait_clock import GaitClock
 from orthosis_ros.control.safety import MeasuredBalance, measured_balance
 from orthosis_ros.core import fourbar as fb
 from orthosis_ros.core.analysis import analyze_gait, gait_samples
-from orthosis_ros.core.body import load_body
+from orthosis_ros.core.body import SEGMENTS, load_body
 from orthosis_ros.core.device import body_with_device, device_parts, load_device
 from orthosis_ros.core.dynamics import inverse_dynamics
 from orthosis_ros.core.gait import CONTACT_PHASES, EVENTS, load_gait
@@ -325,17 +325,44 @@ def test_control_loop_runs_the_rollover_gait_and_its_feed_forward_is_the_cores()
         assert r[k, COL["dbm_m"]] == pytest.approx(dbm, abs=1e-9)
 
 
-def test_the_estimator_and_wearer_refuse_a_rollover_gait_in_one_line():
-    """Not done for rollover contact: the phase estimators and the simulated wearer assume the
-    paper's contact phases (foot switches, heel-strike phases); the phase table both build on
-    refuses the gait naming what to do instead."""
-    from orthosis_ros.core.time_scaling import phase_table
-    from orthosis_ros.sim.wearer import Wearer
+def test_phase_table_and_wearer_on_a_rollover_gait():
+    """The estimators' and the wearer's phase table on the upright gait: at the nominal rate
+    (no phase acceleration) its feed-forward ``G + r^2 V`` is analyze_gait's knee torque at the
+    nodes (1e-9 of the peak), and at another rate and acceleration ``G + r^2 V + a W`` is the
+    core on the time-scaled state (knee_torque_core); the thigh angle is the analysis' thigh
+    segment from the vertical. The wearer's heel strikes are the gait's events and its foot
+    switches the sole points on the floor (hand check at heel strike, mid-stance, pre-swing)."""
+    from orthosis_ros.core.time_scaling import knee_torque_core, phase_table
+    from orthosis_ros.sim.wearer import Wearer, contact_switches, heel_strike_phases
 
-    for build in (lambda: phase_table(BODY, UPRIGHT), lambda: Wearer(BODY, UPRIGHT)):
-        with pytest.raises(ValueError, match="paper's contact only") as err:
-            build()
-        assert "--paper-clock" in str(err.value) and "\n" not in str(err.value)
+    pt = phase_table(BODY, UPRIGHT, 400)
+    r = 1.0 / UPRIGHT.cycle_time_s
+    a = analyze_gait(BODY, UPRIGHT, t=pt.phase * UPRIGHT.cycle_time_s)
+    ff = pt.gravity_nm + r * r * pt.velocity_nm_s2
+    scale = np.abs(a.torque_nm[:, KNEE_INDEX]).max()
+    assert_allclose(ff, a.torque_nm[:, KNEE_INDEX], rtol=0, atol=1e-9 * scale)
+    cols = [SEGMENTS.index("right_thigh"), SEGMENTS.index("left_thigh")]
+    assert_allclose(pt.thigh_angle_rad, a.kinematics.theta[:, cols] - np.pi / 2, atol=1e-12)
+    # off the nominal rate: exact in single support; in smooth double support the feet's
+    # centres of pressure clip to their patches, so the torque is only piecewise affine in the
+    # rate squared and the acceleration (measured: 3.7 N m at 1.25 times the cadence)
+    r2, acc = 1.25 * r, 0.01
+    core = knee_torque_core(BODY, UPRIGHT, pt.phase, r2, acc)
+    scaled = pt.gravity_nm + r2 * r2 * pt.velocity_nm_s2 + acc * pt.accel_nm_s2
+    single = ~pt.double_support
+    assert_allclose(scaled[single], core[single], rtol=0, atol=1e-9 * scale)
+    assert np.abs(scaled - core).max() <= 0.05 * scale
+    to_l, hs_l, to_r = (float(UPRIGHT.events[e]) for e in EVENTS)
+    assert heel_strike_phases(UPRIGHT) == (0.0, hs_l)
+    sw = contact_switches(UPRIGHT, np.array([0.001, 0.3, to_r - 0.01, to_r + 0.05]), BODY)
+    # [heel_r, toe_r, heel_l, toe_l]: right heel strike (left flat behind), right mid-stance
+    # (left swinging), right pre-swing (heel up, toe down; left down), right swinging
+    assert sw[0, 0] and not sw[0, 1] and sw[0, 2] and sw[0, 3]
+    assert sw[1, 0] and sw[1, 1] and not sw[1, 2] and not sw[1, 3]
+    assert not sw[2, 0] and sw[2, 1] and sw[2, 2] and sw[2, 3]
+    assert not sw[3, 0] and not sw[3, 1]
+    w = Wearer(BODY, UPRIGHT)
+    assert_allclose(w.contacts(np.array([0.3 * 8.0])), sw[1:2])
 
 
 def test_reprocess_of_a_rollover_run_is_the_monitors_and_controllers_core():
@@ -385,3 +412,27 @@ def test_measured_state_feed_forward_wears_the_device_as_the_table_does(gait):
         c = ctl.step(float(tb.t_s[k]), kq, kqd)
         ref = core_knee_torque(ctl.body, gait, float(tb.t_s[k]), kq, kqd)[3]
         assert_allclose(c.feedforward_torque_nm, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_a_working_encoder_following_the_upright_gait_is_no_stuck_encoder():
+    """The monitor's stuck-encoder check against a working 14-bit encoder that reads the
+    reference knee exactly (quantised) over two cycles of the upright gait at 100 Hz: no trip.
+    Around the knee's slow extremes (and its still stance knee's ends) the reference moves by
+    more than 1e-5 rad a tick while the reading stays on one LSB for five ticks, which tripped
+    DE_ENERGISE:encoder_stuck in the default run on this gait. A reading frozen while the
+    reference moves by more than the encoder resolves still trips."""
+    from orthosis_ros.control.safety import ENCODER_RESOLUTION_RAD, StuckEncoder
+
+    tb = reference_table(BODY, UPRIGHT, MECH, 100.0)
+    ref = np.vstack([tb.q[:, KNEE_INDEX]] * 2)
+    lsb = 2 * np.pi / 2**14
+    st = StuckEncoder(steps=5)
+    hits = [st.update(np.round(r / lsb) * lsb, r) for r in ref]
+    assert not any(hits)
+    # the same with the old criterion (a reference step over 1e-5 rad, no total change): trips
+    old = StuckEncoder(steps=5, min_change_rad=0.0)
+    assert any(old.update(np.round(r / lsb) * lsb, r) for r in ref)
+    st = StuckEncoder(steps=5)  # frozen while the reference moves by 2 mrad a tick
+    moving = [(0.5 + 0.002 * k, 0.3) for k in range(8)]
+    assert [st.update((0.4, 0.3), r) for r in moving[:6]] == [False] * 4 + [True, True]
+    assert 4 * 0.002 > ENCODER_RESOLUTION_RAD

@@ -151,8 +151,10 @@ class ThighReference:
     @classmethod
     def from_table(cls, table: PhaseTable, gait: GaitSpec) -> ThighReference:
         """The right thigh of a core phase table; heel strike from the gait's contact phases
-        (the swing foot lands at the double-support fraction of the other leg's half)."""
-        hs = (0.5 + gait.double_support_fraction / 2) % 1.0
+        (the paper's: the swing foot lands at the double-support fraction of the other leg's
+        half; rollover: the right heel strikes at phase 0)."""
+        hs = 0.0 if gait.contact_model == "rollover" else (
+            0.5 + gait.double_support_fraction / 2) % 1.0
         return cls(table.thigh_angle_rad[:, 0], table.thigh_dangle_dphase[:, 0], hs,
                    1.0 / gait.cycle_time_s)
 

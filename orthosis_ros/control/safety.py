@@ -28,7 +28,8 @@ from ..core.reference import KNEE_INDEX
 from ..core.zmp import dynamic_balance_margin, support_polygon, zmp_x
 
 __all__ = ["SafetyLevel", "SafetyLimits", "SafetyLogic", "SafetyTrip", "measured_balance",
-           "MeasuredBalance", "CONDITION_LEVEL", "UNLATCHED", "RESET_IGNORES", "StuckEncoder"]
+           "MeasuredBalance", "CONDITION_LEVEL", "UNLATCHED", "RESET_IGNORES", "StuckEncoder",
+           "ENCODER_RESOLUTION_RAD"]
 
 
 class SafetyLevel(IntEnum):
@@ -320,16 +321,26 @@ class SafetyLogic:
         return True, f"reset from {previous.name}"
 
 
+#: Four least significant bits of the knees' 14-bit absolute encoders (rad).
+ENCODER_RESOLUTION_RAD = 4 * 2 * math.pi / 2**14
+
+
 class StuckEncoder:
     """A frozen encoder: the same reading, bit for bit, ``steps`` evaluations running while the
-    reference knee angle moves by more than ``min_step_rad`` per evaluation (a real encoder's
-    reading then changes too: 2 mrad per 10 ms at 0.2 rad/s, far over its resolution)."""
+    reference knee angle moves by more than ``min_step_rad`` per evaluation and, since the
+    reading froze, by more than ``min_change_rad`` in all (a real encoder's reading then changes
+    too: 2 mrad per 10 ms at 0.2 rad/s, far over its resolution). The second condition keeps a
+    still knee whose reference creeps (the upright gait's stance knee, held at 17.3 deg through
+    single support: about 1e-5 rad per 10 ms) from reading as stuck: a reading below the
+    encoder's resolution cannot change."""
 
-    def __init__(self, steps: int = 5, min_step_rad: float = 1e-5) -> None:
+    def __init__(self, steps: int = 5, min_step_rad: float = 1e-5,
+                 min_change_rad: float = ENCODER_RESOLUTION_RAD) -> None:
         if steps < 2:
             raise ValueError("steps must be >= 2")
         self.steps, self.min_step_rad = steps, min_step_rad
-        self._last = self._last_ref = None
+        self.min_change_rad = float(min_change_rad)
+        self._last = self._last_ref = self._ref_at_freeze = None
         self._count = 0
 
     def update(self, knee_q_rad, reference_q_rad) -> bool:
@@ -339,6 +350,13 @@ class StuckEncoder:
         ref = None if reference_q_rad is None else tuple(float(x) for x in reference_q_rad)
         moving = ref is not None and self._last_ref is not None and max(
             abs(a - b) for a, b in zip(ref, self._last_ref)) > self.min_step_rad
-        self._count = self._count + 1 if moving and q == self._last else 0
+        if moving and q == self._last:
+            if self._count == 0:
+                self._ref_at_freeze = self._last_ref
+            self._count += 1
+        else:
+            self._count = 0
         self._last, self._last_ref = q, ref
-        return self._count >= self.steps - 1
+        if self._count < self.steps - 1:
+            return False
+        return max(abs(a - b) for a, b in zip(ref, self._ref_at_freeze)) > self.min_change_rad

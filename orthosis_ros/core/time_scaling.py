@@ -33,11 +33,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from .analysis import KNEE_COLUMNS
+from .analysis import KNEE_COLUMNS, gait_samples
 from .body import SEGMENTS, BodyModel
-from .closure import close_double_support
 from .dynamics import inverse_dynamics
-from .gait import GaitSpec, evaluate_gait
+from .gait import BaseMotion, GaitSpec
 from .kinematics import forward_kinematics
 
 __all__ = [
@@ -85,19 +84,50 @@ class PhaseTable:
 
 
 def _knee_torques(body: BodyModel, q: NDArray, qd: NDArray, qdd: NDArray,
-                  stance_right: NDArray, double: NDArray, root: NDArray) -> NDArray:
-    kin = forward_kinematics(body, q, qd, qdd, stance_right, root)
-    return inverse_dynamics(body, kin, stance_right, double).torque_nm[:, KNEE_INDEX]
+                  stance_right: NDArray, double: NDArray, root: NDArray, g=None,
+                  base=None) -> NDArray:
+    kin = forward_kinematics(body, q, qd, qdd, stance_right, root, base=base)
+    if base is None:  # the paper's contact: its equal split, as before the rollover model
+        return inverse_dynamics(body, kin, stance_right, double).torque_nm[:, KNEE_INDEX]
+    return inverse_dynamics(body, kin, stance_right, double, rear_share=g.rear_share,
+                            foot_patches_x_m=g.foot_patches_x_m).torque_nm[:, KNEE_INDEX]
 
 
-def _phase_columns(body: BodyModel, unit: GaitSpec, phase: NDArray) -> dict[str, NDArray]:
-    g = close_double_support(body, evaluate_gait(unit, phase))
+def _at_rest(b):
+    """The root toe's motion at rest: its angle, no rates (the gravity term)."""
+    z, z2 = np.zeros_like(b.rate), np.zeros_like(b.vel)
+    return BaseMotion(b.angle, z, z, z2, z2)
+
+
+def _phase_columns(body: BodyModel, unit: GaitSpec, phase: NDArray,
+                   nominal_rate_hz: float = 1.0) -> dict[str, NDArray]:
+    # either contact model (rollover: the root toe's motion scales with the phase rate as the
+    # joints' do; smooth sharing with the feet's reference patches)
+    g = gait_samples(body, unit, phase)
     zero = np.zeros_like(g.q)
     sr, ds = g.stance_right, g.double_support
-    grav = _knee_torques(body, g.q, zero, zero, sr, ds, g.root)
-    full = _knee_torques(body, g.q, g.qd, g.qdd, sr, ds, g.root)
-    acc = _knee_torques(body, g.q, zero, g.qd, sr, ds, g.root)
-    kin = forward_kinematics(body, g.q, g.qd, g.qdd, sr, g.root)
+    b = g.base
+    rolling = b is not None
+    grav = _knee_torques(body, g.q, zero, zero, sr, ds, g.root, g,
+                         _at_rest(b) if rolling else None)
+    if not rolling:
+        full = _knee_torques(body, g.q, g.qd, g.qdd, sr, ds, g.root)
+        acc = _knee_torques(body, g.q, zero, g.qd, sr, ds, g.root)
+    else:
+        # Smooth sharing puts the feet's centres of pressure where the ZMP is, clipped to their
+        # patches: the torque is affine in the phase rate squared and acceleration only
+        # piecewise. The terms are taken at the nominal rate (and an acceleration of its
+        # square), so the table is exact there (and in single support at any rate).
+        r0 = float(nominal_rate_hz)
+        a0 = r0 * r0
+        scaled = BaseMotion(b.angle, b.rate * r0, b.acc * a0, b.vel * r0, b.acc_xy * a0)
+        full = grav + (_knee_torques(body, g.q, g.qd * r0, g.qdd * a0, sr, ds, g.root, g,
+                                     scaled) - grav) / a0
+        accel = BaseMotion(b.angle, np.zeros_like(b.rate), b.rate * a0, np.zeros_like(b.vel),
+                           b.vel * a0)
+        acc = grav + (_knee_torques(body, g.q, zero, g.qd * a0, sr, ds, g.root, g, accel)
+                      - grav) / a0
+    kin = forward_kinematics(body, g.q, g.qd, g.qdd, sr, g.root, base=b)
     # the thigh segment's axis runs knee -> hip (pi/2 standing); flexion swings the knee
     # forward (+x), turning the axis counter-clockwise
     return dict(q=g.q, dq_dphase=g.qd, d2q_dphase2=g.qdd, gravity_nm=grav,
@@ -124,22 +154,16 @@ def phase_table(body: BodyModel, gait: GaitSpec, n: int = 4000) -> PhaseTable:
     Raises
     ------
     ValueError
-        If ``n`` is below 16, or the gait's contact model is not the paper's (the estimators
-        and the wearer assume its phases).
+        If ``n`` is below 16.
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 16:
         raise ValueError(f"phase table: n must be an integer >= 16, got {n!r}")
-    if gait.contact_model != "paper":
-        # the estimators' contact events and the wearer's foot switches are the paper's phases
-        raise ValueError(
-            f"the gait-phase estimator and the simulated wearer model the paper's contact only; "
-            f"this gait ({gait.source or 'no source'}) uses {gait.contact_model!r} contact: "
-            "play it on the clock (orthosis bringup --paper-clock, or estimator clock and no "
-            "wearer)")
+
     unit = gait.with_cycle_time(1.0)
     phase = np.arange(n) / n
-    at = _phase_columns(body, unit, phase)
-    left = _phase_columns(body, unit, np.mod(phase + 1.0 / n - LEFT_LIMIT_PHASE, 1.0))
+    r0 = 1.0 / gait.cycle_time_s
+    at = _phase_columns(body, unit, phase, r0)
+    left = _phase_columns(body, unit, np.mod(phase + 1.0 / n - LEFT_LIMIT_PHASE, 1.0), r0)
     return PhaseTable(nominal_cycle_time_s=float(gait.cycle_time_s), phase=phase,
                       cell_end={k: left[k] for k in _TORQUE_COLS}, **at)
 
@@ -156,10 +180,15 @@ def knee_torque_core(body: BodyModel, gait: GaitSpec, phase: NDArray, phase_rate
     and :func:`.dynamics.inverse_dynamics` (about 2 ms a call; not a per-tick path).
     """
     unit = gait.with_cycle_time(1.0)
-    g = close_double_support(body, evaluate_gait(unit, np.asarray(phase, dtype=float) % 1.0))
+    g = gait_samples(body, unit, np.asarray(phase, dtype=float) % 1.0)
     r, a = float(phase_rate_hz), float(phase_accel_hz_s)
+    base = None
+    if g.base is not None:  # the root toe's motion, time-scaled as the joints'
+        b = g.base
+        base = BaseMotion(b.angle, b.rate * r, b.acc * r * r + b.rate * a, b.vel * r,
+                          b.acc_xy * r * r + b.vel * a)
     return _knee_torques(body, g.q, g.qd * r, g.qdd * r * r + g.qd * a, g.stance_right,
-                         g.double_support, g.root)
+                         g.double_support, g.root, g, base)
 
 
 class TimeScaledReference:

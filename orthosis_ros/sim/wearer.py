@@ -27,12 +27,18 @@ foot is off the floor until ``l >= double_support_fraction``, when it lands flat
 heel and toe down). The right heel strikes at ``phi = 0.5 + ds / 2`` and the left at ``ds / 2``
 (``ds`` the double-support fraction; with ``ds = 1`` at the start of the next half).
 
+A rollover gait (:mod:`orthosis_ros.core.rollover`): the heels strike at phase 0 (right) and at
+the left heel strike event; a heel switch is down while the heel is on the floor, a toe switch
+while the MTP joint or the toe tip is (within 5 mm); the root toe's motion is time-scaled with the
+joints' and the knees' rows come from the core (:func:`.plant.knee_rows_rolling`).
+
 Pure numpy; imports the core and the plant, never the controller under test.
 """
 
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
@@ -40,10 +46,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from ..core.analysis import gait_samples
 from ..core.body import BodyModel
-from ..core.gait import GaitSpec, evaluate_gait
+from ..core.gait import BaseMotion, GaitSpec, evaluate_gait
+from ..core.kinematics import forward_kinematics
+from ..core.rollover import CONTACT_TOLERANCE_M
 from ..core.time_scaling import KNEE_INDEX, PhaseTable, TimeScaledReference, phase_table
-from .plant import KneePlant, knee_rows
+from .plant import KneePlant, knee_rows, knee_rows_rolling
 
 __all__ = [
     "CadenceSchedule",
@@ -220,13 +229,36 @@ def quantise(x, lsb: float):
 
 def heel_strike_phases(gait: GaitSpec) -> tuple[float, float]:
     """Gait phases (cycles, [0, 1)) of the right and the left heel strike."""
+    if gait.contact_model == "rollover":
+        return 0.0, float(gait.events["left_heel_strike"])
     ds = gait.double_support_fraction
     return ((0.5 + ds / 2) % 1.0, (ds / 2) % 1.0)
 
 
-def contact_switches(gait: GaitSpec, phase: NDArray | float) -> NDArray[np.bool_]:
-    """Foot switches (N, 4) ``[heel_right, toe_right, heel_left, toe_left]`` at gait phases."""
+def _switches(body: BodyModel, g) -> NDArray[np.bool_]:
+    """Foot switches (N, 4) of rollover gait samples ``g``: which sole points are down."""
+    kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
+    out = np.empty((g.t.size, 4), dtype=bool)
+    for col, side in ((0, "right"), (2, "left")):
+        y = {pt: kin.points[f"{side}_{pt}"][:, 1] for pt in ("heel", "mtp", "tip")}
+        out[:, col] = y["heel"] < CONTACT_TOLERANCE_M
+        out[:, col + 1] = (y["mtp"] < CONTACT_TOLERANCE_M) | (y["tip"] < CONTACT_TOLERANCE_M)
+    return out
+
+
+def contact_switches(gait: GaitSpec, phase: NDArray | float, body: BodyModel | None = None
+                     ) -> NDArray[np.bool_]:
+    """Foot switches (N, 4) ``[heel_right, toe_right, heel_left, toe_left]`` at gait phases.
+
+    Paper contact: from the contact phases (module notes). Rollover contact (needs ``body``):
+    a heel switch is down while the heel is within :data:`.rollover.CONTACT_TOLERANCE_M` of the
+    floor, a toe switch while the MTP joint or the toe tip is.
+    """
     p = np.mod(np.atleast_1d(np.asarray(phase, dtype=float)), 1.0)
+    if gait.contact_model == "rollover":
+        if body is None:
+            raise ValueError("contact_switches: a rollover gait needs the body (its feet)")
+        return _switches(body, gait_samples(body, gait.with_cycle_time(1.0), p))
     half = np.round(p * 2, 9)
     right_stance = np.floor(half) % 2 == 0
     local = half - np.floor(half)
@@ -328,7 +360,15 @@ class Wearer:
         self.table = table if table is not None else phase_table(body, gait)
         self._unit_gait = gait.with_cycle_time(1.0)
         self.exact_reference = bool(exact_reference)
-        if not self.exact_reference:
+        self._rolling = gait.contact_model == "rollover"
+        self._switch_grid = self._roll_ref = None
+        if self._rolling:
+            # the feet's switches and the reference (root toe's motion included) on the phase
+            # grid, interpolated linearly per step as the paper's gait is below
+            grid = np.arange(_REF_N) / _REF_N
+            self._roll_ref = gait_samples(body, self._unit_gait, grid)
+            self._switch_grid = _switches(body, self._roll_ref)
+        if not self.exact_reference and not self._rolling:
             # the gait (not loop-closed, as KneePlant's reference) on a fine phase grid for
             # the per-step path: linear interpolation instead of ~1 ms of splines a step
             grid = np.arange(_REF_N) / _REF_N
@@ -417,7 +457,41 @@ class Wearer:
 
     def contacts(self, t_s: NDArray | float) -> NDArray[np.bool_]:
         """True foot switches (N, 4) at ``t_s``."""
+        if self._switch_grid is not None:  # rollover: the feet's heights on a phase grid
+            x = np.mod(np.atleast_1d(np.asarray(self.phase(t_s), dtype=float)), 1.0)
+            k = np.minimum((x * _REF_N).astype(np.int64), _REF_N - 1)
+            return self._switch_grid[k]
         return contact_switches(self.gait, self.phase(t_s))
+
+    def _rolling_row(self, phase: float, r: float, a: float):
+        """The rollover gait at ``phase`` as one time-scaled sample: joint and root-toe rates
+        ``x' r``, accelerations ``x'' r^2 + x' a`` (``r``, ``a`` the phase rate and
+        acceleration)."""
+        G = self._roll_ref
+        x = phase * _REF_N
+        k = int(x)
+        w = x - k
+        k %= _REF_N
+        k1 = (k + 1) % _REF_N
+        if bool(G.stance_right[k1]) != bool(G.stance_right[k]) or \
+                bool(G.double_support[k1]) != bool(G.double_support[k]):
+            k1, w = k, 0.0  # no blending across a contact switch (the root changes)
+
+        def lerp(v):
+            return None if v is None else ((1 - w) * v[k] + w * v[k1])[None]
+
+        b = G.base
+        ang, rate, acc, vel, lin = (lerp(v) for v in (b.angle, b.rate, b.acc, b.vel, b.acc_xy))
+        q, dq, d2q = lerp(G.q), lerp(G.qd), lerp(G.qdd)
+        base = BaseMotion(ang, rate * r, acc * r * r + rate * a, vel * r, lin * r * r + vel * a)
+        sl = slice(k, k + 1)
+        return dataclasses.replace(
+            G, t=G.t[sl], q=q, qd=dq * r, qdd=d2q * r * r + dq * a, base=base,
+            stance_right=G.stance_right[sl], contact=G.contact[sl], root=lerp(G.root),
+            front_root=G.front_root[sl], step_index=G.step_index[sl],
+            cycle_fraction=G.cycle_fraction[sl], rear_share=lerp(G.rear_share),
+            support_x_m=lerp(G.support_x_m), double_fraction=lerp(G.double_fraction),
+            foot_patches_x_m=lerp(G.foot_patches_x_m))
 
     def knee_reference(self, t_s: float) -> tuple[float, ...]:
         """Time-scaled knee reference and required torque at ``t_s`` (see ``TimeScaledReference.at``)."""
@@ -519,25 +593,39 @@ class Wearer:
         phi, r, a = self.truth(t)
         # as KneePlant: the reference state is the gait itself (what gait/reference carries),
         # the required torque the closed-loop core's
-        q, dq, d2q, stance_right, double = self._gait_at(phi % 1.0)
-        qd = dq * r
-        qdd_ref = d2q * r * r + dq * a
+        if self._rolling:
+            # rollover: the root toe's motion time-scaled too, rows from the core (plant.py)
+            row = self._rolling_row(phi % 1.0, r, a)
+            q, qd, qdd_ref = row.q[0].copy(), row.qd[0].copy(), row.qdd[0]
+        else:
+            q, dq, d2q, stance_right, double = self._gait_at(phi % 1.0)
+            qd = dq * r
+            qdd_ref = d2q * r * r + dq * a
         q_ref, qd_ref = q[KNEE_INDEX].copy(), qd[KNEE_INDEX].copy()
         tau_req = np.array(self.reference.at(phi, r, a)[6:])
         q[KNEE_INDEX], qd[KNEE_INDEX] = p.q, p.qd
-        A, c, solved = knee_rows(self.body, p.chains, q, qd, qdd_ref, stance_right, double)
+        if self._rolling:
+            A, c, solved = knee_rows_rolling(self.body, row, q, qd)
+        else:
+            A, c, solved = knee_rows(self.body, p.chains, q, qd, qdd_ref, stance_right, double)
         device = np.asarray(device_torque_nm, dtype=float)
         n_sub = max(1, int(math.ceil(dt_s / p.max_substep_s - 1e-9)))
         h = dt_s / n_sub
         qdd_k = qdd_ref[KNEE_INDEX]
         A_inv = np.linalg.inv(A)  # held over the substeps, as KneePlant's M and h
+        r_solved = int(np.argmax(solved))
         for _ in range(n_sub):
             patient = p.patient_share * tau_req + p.patient_kp * (q_ref - p.q) \
                 + p.patient_kd * (qd_ref - p.qd)
             tau = device + patient
-            acc = A_inv @ (tau - c)
             loop = qdd_k + p.LOOP_KP * (q_ref - p.q) + p.LOOP_KD * (qd_ref - p.qd)
-            acc = np.where(solved, acc, loop)
+            if solved.all() or not self._rolling:
+                acc = np.where(solved, A_inv @ (tau - c), loop)
+            else:  # the loaded knee's row with the other held by the loop (KneePlant)
+                acc = loop.copy()
+                acc[r_solved] = (tau[r_solved] - c[r_solved]
+                                 - A[r_solved, 1 - r_solved] * loop[1 - r_solved]) \
+                    / A[r_solved, r_solved]
             p.qd = p.qd + h * acc
             p.q = p.q + h * p.qd
             q_ref = q_ref + h * qd_ref + 0.5 * h * h * qdd_k
