@@ -35,8 +35,9 @@ four-bar's dead point at 10.2 deg, where the pinion turns fastest per degree. ``
 pinion's peak between the samples (:func:`.gait_extremes.pinion_speed_peak`) to 135.9 rpm, under
 the optimiser's held 143.9 rpm (5 % margin), and the dead-point margin to 3.3 deg, with the
 stance knee, DBM and torque unchanged (``benchmarks/design_upright_gait.py`` searches the
-parameters under all of these). ``test/test_gait_upright.py`` holds the result on a 1 ms grid. The Akima knots are the
-inverse kinematics of the plan, written every ``knot_dt_s`` plus the contact switches.
+parameters under all of these). ``test/test_gait_upright.py`` holds the result on a 1 ms grid.
+The Akima knots are the inverse kinematics of the plan, written every ``knot_dt_s`` plus the
+contact switches.
 Run ``python -m orthosis_ros.core.gait_design_upright`` to rewrite the YAML.
 """
 

@@ -367,6 +367,7 @@ class Wearer:
             # grid, interpolated linearly per step as the paper's gait is below
             grid = np.arange(_REF_N) / _REF_N
             self._roll_ref = gait_samples(body, self._unit_gait, grid)
+            self._roll_double = self._roll_ref.double_support.tolist()  # a property: once
             self._switch_grid = _switches(body, self._roll_ref)
         if not self.exact_reference and not self._rolling:
             # the gait (not loop-closed, as KneePlant's reference) on a fine phase grid for
@@ -473,8 +474,8 @@ class Wearer:
         w = x - k
         k %= _REF_N
         k1 = (k + 1) % _REF_N
-        if bool(G.stance_right[k1]) != bool(G.stance_right[k]) or \
-                bool(G.double_support[k1]) != bool(G.double_support[k]):
+        ds = self._roll_double
+        if bool(G.stance_right[k1]) != bool(G.stance_right[k]) or ds[k1] != ds[k]:
             k1, w = k, 0.0  # no blending across a contact switch (the root changes)
 
         def lerp(v):
