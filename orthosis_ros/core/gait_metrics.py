@@ -6,7 +6,9 @@ knee's peak flexion (heel strike to toe-off, and over loading and single support
 the other heel strike: the crouch measure) with the Taylor bound ``A h^2 / 8`` on what the grid
 can miss, the minimum DBM, the knees' continuous range (:func:`.gait_extremes.knee_extremes`)
 and over it the four-bar's dead-point margin and transmission-angle range, and the pinion's peak
-torque and speed. ``benchmarks/compare_gaits.py`` prints it for the crouch and upright gaits.
+torque and speed (the speed refined between the grid points,
+:func:`.gait_extremes.pinion_speed_peak`). ``benchmarks/compare_gaits.py`` prints it for the
+crouch and upright gaits.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from .analysis import KNEE_COLUMNS, GaitAnalysis, analyze_gait
 from .body import BodyModel
 from .device import DeviceSpec, body_with_device, device_parts
 from .gait import GaitSpec
-from .gait_extremes import check_grid, event_times, knee_extremes
+from .gait_extremes import event_times, knee_extremes, pinion_speed_peak
 
 __all__ = ["GRID_DT_S", "GaitReport", "event_times", "check_times", "stance_masks", "report"]
 
@@ -45,13 +47,18 @@ class GaitReport:
     dead_point_margin_deg: float
     transmission_deg: tuple[float, float]
     pinion_peak_nm: float
-    pinion_peak_rpm: float
+    pinion_peak_rpm: float  # between the samples (gait_extremes.pinion_speed_peak)
+    pinion_bound_rpm: float  # how far the true peak may lie above it
 
 
 def check_times(gait: GaitSpec, dt_s: float = GRID_DT_S) -> np.ndarray:
-    """The fine grid of the figures: :func:`.gait_extremes.check_grid` at ``dt_s`` (a uniform
-    grid, every knot of both legs and both sides of every event of :func:`event_times`)."""
-    return check_grid(gait, dt_s)
+    """A ``dt_s`` grid over one cycle, every knot (both legs) and event, each on both sides."""
+    T = gait.cycle_time_s
+    knots = np.asarray(gait.knot_time_s, dtype=float)
+    marks = np.concatenate([knots, knots + gait.half_cycle_s, event_times(gait)])
+    t = np.concatenate([np.arange(int(round(T / dt_s))) * dt_s, marks - 1e-7, marks + 1e-7])
+    t = np.unique(np.round(np.mod(t, T), 9))
+    return t[t < T]
 
 
 def stance_masks(gait: GaitSpec, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -87,6 +94,8 @@ def report(body: BodyModel, gait: GaitSpec, mech: fb.FourBarDesign,
     mu = np.minimum(mu, 180.0 - mu)  # distance from the line-up, as the optimiser checks it
     pin_t = max(np.nanmax(np.abs(a.knees[k].mechanism.pinion_torque_nm)) for k in a.knees)
     pin_w = max(np.nanmax(np.abs(a.knees[k].mechanism.pinion_speed_rad_s)) for k in a.knees)
+    peak = pinion_speed_peak(use, gait, mech, GRID_DT_S)
+    rpm = 60 / (2 * math.pi)
     i = int(np.argmin(a.dbm_m))
     rep = GaitReport(
         peak_knee_nm=max(float(np.max(np.abs(a.knees[k].knee_torque_nm))) for k in a.knees),
@@ -101,6 +110,7 @@ def report(body: BodyModel, gait: GaitSpec, mech: fb.FourBarDesign,
         dead_point_margin_deg=math.degrees(float(fb.dead_point_margin(mech, lo, hi))),
         transmission_deg=(float(np.nanmin(mu)), float(np.nanmax(mu))),
         pinion_peak_nm=float(pin_t),
-        pinion_peak_rpm=float(pin_w * 60 / (2 * math.pi)),
+        pinion_peak_rpm=float(max(pin_w, peak.peak_rad_s) * rpm),
+        pinion_bound_rpm=float(peak.bound_rad_s * rpm),
     )
     return rep, a
