@@ -183,9 +183,13 @@ def floor_classes(rate_hz: float):
     return FloorSource, FloorRelay, FloorSink
 
 
-def node_overrides(rate_hz: float) -> dict[str, dict]:
+def node_overrides(rate_hz: float, mode: str | None = None) -> dict[str, dict]:
+    """bringup's overrides of the four nodes on its defaults; ``mode`` ``"loop"``: without the
+    phase-source parameters, as ``bringup --mode loop`` (the loop plays the paper's clock and
+    refuses an estimator by name)."""
     from orthosis_ros.commands.bringup import overrides
-    return overrides(Namespace(rate_hz=rate_hz, cycle_time_s=8.0, cycles=0, assist_level=1.0))
+    return overrides(Namespace(rate_hz=rate_hz, cycle_time_s=8.0, cycles=0, assist_level=1.0,
+                               mode=mode))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -241,19 +245,22 @@ def _cpu_s(pid: int) -> float:
         return float("nan")
 
 
-def _thread_cpu_s(pid: int, name: str) -> float:
-    """User + system CPU seconds of ``pid``'s threads called ``name`` (Linux /proc)."""
-    total = 0.0
+def _threads_cpu_s(pid: int, loop_name: str) -> dict[str, float]:
+    """User + system CPU seconds of ``pid``'s threads so far (Linux /proc), grouped: the
+    threads called ``loop_name`` ("loop thread"), the main thread (the executor: the observation
+    publisher, services), the middleware's (Fast DDS names its threads ``dds.*``), the rest."""
+    total = {"loop thread": 0.0, "main thread": 0.0, "dds threads": 0.0, "other threads": 0.0}
     try:
         for tid in os.listdir(f"/proc/{pid}/task"):
             with open(f"/proc/{pid}/task/{tid}/comm") as f:
-                if f.read().strip() != name:
-                    continue
+                comm = f.read().strip()
             with open(f"/proc/{pid}/task/{tid}/stat") as f:
                 fields = f.read().rsplit(")", 1)[1].split()
-            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+            group = ("loop thread" if comm == loop_name else "main thread" if tid == str(pid)
+                     else "dds threads" if comm.startswith("dds.") else "other threads")
+            total[group] += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     except (OSError, IndexError, ValueError):
-        return float("nan")
+        return {k: float("nan") for k in total}
     return total
 
 
@@ -552,7 +559,7 @@ def run_loop(mode: str, rate_hz: float, seconds: float, executor_kind: str = "si
     from orthosis_ros.nodes.control_loop import LOOP_THREAD_NAME
     from orthosis_ros.recording.bag import BagReader
     kids = Children()
-    loop_file = loop_params_file(PARAMS, node_overrides(rate_hz),
+    loop_file = loop_params_file(PARAMS, node_overrides(rate_hz, "loop"),
                                  os.path.join(kids.tmp, "control_loop.yaml"))
     stats_file = os.path.join(kids.tmp, "loop_stats.npz")
     bag = os.path.join(kids.tmp, "bag")
@@ -583,10 +590,11 @@ def run_loop(mode: str, rate_hz: float, seconds: float, executor_kind: str = "si
         _trigger(control, executor, "gait/start")
         _spin_for(executor, WARMUP_S)
         loop_pid = kids.procs[kids.names.index("control_loop")].pid
-        t0, th0 = time.monotonic(), _thread_cpu_s(loop_pid, LOOP_THREAD_NAME)
+        t0, th0 = time.monotonic(), _threads_cpu_s(loop_pid, LOOP_THREAD_NAME)
         cpu = _spin_measured(executor, kids, 0.0, seconds)
-        cpu["loop thread"] = (_thread_cpu_s(loop_pid, LOOP_THREAD_NAME) - th0) \
-            / (time.monotonic() - t0)
+        th1, dt = _threads_cpu_s(loop_pid, LOOP_THREAD_NAME), time.monotonic() - t0
+        threads = {k: (th1[k] - th0[k]) / dt for k in th0}
+        cpu["loop thread"] = threads["loop thread"]
         _trigger(control, executor, "gait/stop")
         stats = json.loads(_trigger(control, executor, "/control_loop/loop_stats").message)
         _spin_for(executor, 1.0)  # the last observations reach the recorder
@@ -612,7 +620,7 @@ def run_loop(mode: str, rate_hz: float, seconds: float, executor_kind: str = "si
     n_late = float(np.sum(late[sel] > 1.0 / rate_hz))
     missed = 100.0 * (n_late + n_skip) / max(sel.sum() + n_skip, 1.0)
     return {"lateness_us": late[sel] * 1e6, "t2c_us": t2c[sel] * 1e6, "cpu": cpu,
-            "missed_pct": missed,
+            "threads": threads, "missed_pct": missed,
             "skipped": stats["missed_periods"], "deadlines": stats["deadlines"],
             "ticks": ticks, "lost": lost, "ring_dropped": stats["observations_overwritten"]
             + stats["observations_decimated"], "overrun_faults": stats["overrun_faults"]}
@@ -813,6 +821,23 @@ def loop_report(results: dict, rates, sleep_floor: dict, verdicts: list) -> None
               f"{t[0]:7.0f} {t[1]:5.0f} {t[2]:6.0f} | {r['missed_pct']:8.3f} {fm:6.3f} | "
               f"{r['skipped']:7d} {r['overrun_faults']:6d} | {lost} of "
               f"{r['ticks'] * len(PER_TICK)}, {r['ring_dropped']}")
+    print("CPU of the control_loop process by thread (share of one core): the loop thread, the "
+          "main thread (executor: the observation publisher), the middleware's (dds.*), others")
+    for rate in rates:
+        r, _ = results.get((rate, "loop", "loop"), (None, 0.0))
+        if r is not None:
+            print(f"{rate:6g} | " + ", ".join(f"{k} {v:.2f}" for k, v in r["threads"].items()))
+    for rate in rates:
+        r, _ = results.get((rate, "loop", "loop"), (None, 0.0))
+        if r is None:
+            continue
+        j = _pct(r["lateness_us"], [50, 99, 100])
+        t = _pct(r["t2c_us"], [50, 99, 100])
+        fm, _, fj = sleep_floor[rate]
+        lost = sum(max(v, 0) for v in r["lost"].values())
+        cpu_loop = r["cpu"].get("control_loop", float("nan"))
+        cpu_rec = r["cpu"].get("recorder", float("nan"))
+        cpu_thread = r["cpu"].get("loop thread", float("nan"))
         if rate == 1000.0:
             verdicts.append(("loop 1 kHz CPU <= 0.35 of a core (the whole loop process)",
                              cpu_loop <= 0.35,

@@ -25,6 +25,8 @@ from .driver_guard import DriverGuard, GuardConfig, GuardMode
 
 __all__ = ["Measurement", "Drive", "guard_config", "STALE_REASONS"]
 
+_KNEE0, _KNEE1 = (int(i) for i in KNEE_INDEX)
+
 #: the guard's reasons that ``driver/status`` reports as ``watchdog_tripped``
 STALE_REASONS = ("stale_command", "stale_reference")
 
@@ -120,31 +122,41 @@ class Drive:
         when given), oldest first: none while the injected latency holds them or one was
         dropped.
         """
+        # plain floats for the two knees (numpy on (2,) arrays costs a microsecond a call;
+        # the guard, the plant and the thermal model all take sequences)
         p = self.p
-        dt = 1.0 / p["rate_hz"]
+        rate = p["rate_hz"]
+        dt = 1.0 / rate
         tb = self.table
-        k = int(round(t_cycle_s * p["rate_hz"])) % tb.t_s.size
-        ratio = tb.dknee_dpinion[k]
+        k = int(round(t_cycle_s * rate)) % tb.t_s.size
+        ratio = tb.dknee_dpinion[k].tolist()
         plant = self.plant
         if self.enc is None:  # the encoders' first reading
             self.enc = (self.sensors.read(plant.q), np.array(plant.qd, dtype=float))
         q, qd = self.enc
         double = tb.double_support is not None and bool(tb.double_support[k])
-        out = self.guard.step(now_s, q, qd, ratio, double, tb.qd[k, KNEE_INDEX])
+        ref_qd = tb.qd[k].tolist()
+        out = self.guard.step(now_s, q, qd, ratio, double,
+                              (ref_qd[_KNEE0], ref_qd[_KNEE1]))
         self.out = out
-        device = np.array(out.knee_torque_nm)
-        pinion = np.array(out.pinion_torque_nm)
+        d0, d1 = out.knee_torque_nm
+        p0, p1 = out.pinion_torque_nm
         sat = p.get("fault_torque_saturation_nm", 0.0)
         if sat > 0:  # a weak drive: less, never more
-            pinion = np.clip(pinion, -sat, sat)
-            device = np.where(np.asarray(out.knee_cap_nm) > 0.0, pinion / ratio, 0.0)
-        plant.step(t_cycle_s, dt, device)
-        current = pinion / p["torque_constant_nm_per_a"] + p.get("fault_current_offset_a", 0.0)
+            p0, p1 = min(max(p0, -sat), sat), min(max(p1, -sat), sat)
+            c0, c1 = out.knee_cap_nm
+            d0 = p0 / ratio[0] if c0 > 0.0 else 0.0
+            d1 = p1 / ratio[1] if c1 > 0.0 else 0.0
+        plant.step(t_cycle_s, dt, (d0, d1))
+        kt, offset = p["torque_constant_nm_per_a"], p.get("fault_current_offset_a", 0.0)
+        current = np.array((p0 / kt + offset, p1 / kt + offset))
+        pinion = np.array((p0, p1))
         self.winding_c = self.thermal(self.winding_c, pinion, dt)
         self.guard.measured(now_s, current, self.winding_c)
         q = self.sensors.read(plant.q)
         qd = np.array(plant.qd, dtype=float)
         self.enc = (q, qd)
+        device = np.array((d0, d1))
         self.device_nm, self.pinion_nm, self.current_a = device, pinion, current
         self.patient_nm = plant.applied_torque_nm - device
         m = Measurement(stamp_ns, q, qd, device, current)

@@ -46,6 +46,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntEnum
+from functools import cached_property
 
 __all__ = ["GuardMode", "GuardConfig", "GuardOutput", "DriverGuard", "ACTUATOR_FAULTS",
            "MONITOR_ACTUATOR_REASONS", "stale_limit_s", "LEVEL_OK", "LEVEL_WARN",
@@ -128,12 +129,12 @@ class GuardConfig:
         if self.stale_periods < 1 or self.stuck_steps < 2:
             raise ValueError("GuardConfig.stale_periods must be >= 1 and stuck_steps >= 2")
 
-    @property
+    @cached_property  # the config is frozen: computed once, read every period
     def stale_s(self) -> float:
         """Inputs (command, reference, heartbeat) older than this trip (s)."""
         return stale_limit_s(self.rate_hz, self.stale_periods, self.stale_floor_s)
 
-    @property
+    @cached_property
     def pinion_cap_nm(self) -> float:
         """Largest pinion torque ever applied (N m): the torque limit and, with the margin,
         the current limit."""

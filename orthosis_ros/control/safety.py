@@ -150,13 +150,34 @@ class MeasuredBalance:
             trees[side == "right"] = (tree, np.block([[a, -b], [b, a]]))
         g = evaluate_gait(gait, np.arange(n) / rate_hz)
         lo, hi = support_polygon(body, g.contact, g.root[:, 0], g.front_root[:, 0])
+        # per stance side, folded (see at_tick): the knee columns of theta and omega for
+        # [theta + pi/2, theta, theta + pi, theta + pi/2, omega, omega] (sin of the first four
+        # gives [cos; sin] and [-sin; cos]), and [K; m W_x; m W_y] with K = Q - Q^T,
+        # Q = sum_i m_i W_x,i^T W_y,i
+        nseg = len(SEGMENTS)
+        folded = {}
+        for right, (tree, W) in trees.items():
+            D = tree.A[:, KNEE_INDEX]
+            big = np.zeros((6 * nseg, 4))
+            big[:4 * nseg, :2] = np.vstack([D] * 4)
+            big[4 * nseg:, 2:] = np.vstack([D] * 2)
+            wx, wy = W[:nseg], W[nseg:]
+            Q = (m[:, None] * wx).T @ wy
+            folded[right] = (big, np.vstack([Q - Q.T, m @ wx, m @ wy]), m @ wx)
+        offset = np.concatenate([np.full(nseg, np.pi / 2), np.zeros(nseg), np.full(nseg, np.pi),
+                                 np.full(nseg, np.pi / 2)])
+        self._mass = float(m.sum())
         self._rows = []
         for k in range(n):
-            tree, W = trees[bool(g.stance_right[k])]
+            right = bool(g.stance_right[k])
+            tree, W = trees[right]
             D = tree.A[:, KNEE_INDEX]
             alpha = tree.A @ g.qdd[k]
-            self._rows.append((tree.A @ g.q[k] + tree.b - D @ g.q[k, KNEE_INDEX],
-                               tree.A @ g.qd[k] - D @ g.qd[k, KNEE_INDEX], alpha, D, W,
+            theta0 = tree.A @ g.q[k] + tree.b - D @ g.q[k, KNEE_INDEX]
+            omega0 = tree.A @ g.qd[k] - D @ g.qd[k, KNEE_INDEX]
+            big, KW, wx = folded[right]
+            self._rows.append((np.concatenate([np.tile(theta0, 4) + offset, omega0, omega0]),
+                               big, np.concatenate([alpha, alpha]), KW, wx,
                                float(g.root[k, 0]), float(g.root[k, 1]),
                                float(inertia @ alpha), float(lo[k]), float(hi[k])))
 
@@ -169,22 +190,25 @@ class MeasuredBalance:
         return k % len(self._rows)
 
     def at_tick(self, k: int, knee_q_rad, knee_qd_rad_s) -> tuple[float, float]:
-        """ZMP x (m) and DBM (m) at tick ``k`` with the measured knees (2,) [right, left]."""
-        theta0, omega0, alpha, D, W, rx, ry, i_alpha, lo, hi = self._rows[k]
-        theta = theta0 + D @ knee_q_rad
-        omega = omega0 + D @ knee_qd_rad_s
-        cs, sn = np.cos(theta), np.sin(theta)
-        w2 = omega * omega
-        basis = np.empty((18, 2))
-        basis[:9, 0], basis[9:, 0] = cs, sn
-        basis[:9, 1] = -sn * alpha - cs * w2
-        basis[9:, 1] = cs * alpha - sn * w2
-        pa = W @ basis  # rows: x then y; columns: position (from the root), acceleration
-        m = self._m
-        x, y = pa[:9, 0] + rx, pa[9:, 0] + ry
-        ax, ay = pa[:9, 1], pa[9:, 1]
-        num = float(m @ (x * (ay + self._g) - ax * y)) + i_alpha
-        z = num / (float(m @ ay) + self._mg)
+        """ZMP x (m) and DBM (m) at tick ``k`` with the measured knees (2,) [right, left].
+
+        With ``f = [cos theta; sin theta]`` and ``pr = [P; R]`` the COM positions from the
+        root are ``W f``, the accelerations ``W pr``; so ``sum m (x y'' - x'' y)`` is the
+        bilinear form ``f^T (Q - Q^T) pr`` plus the root's terms, ``sum m y'' = m W_y pr``
+        and ``sum m x = m W_x f + M x_root``: three fixed-size products per tick.
+        """
+        base, big, alpha2, KW, wx, rx, ry, i_alpha, lo, hi = self._rows[k]
+        n2 = alpha2.size
+        ang = base + big @ np.concatenate((knee_q_rad, knee_qd_rad_s))
+        s = np.sin(ang[:2 * n2])
+        f, fp = s[:n2], s[n2:]
+        w = ang[2 * n2:]
+        pr = fp * alpha2 - f * (w * w)
+        v = KW @ pr
+        max_, may = float(v[n2]), float(v[n2 + 1])  # sum m x'', sum m y''
+        num = float(f @ v[:n2]) + rx * may - ry * max_ \
+            + self._g * (float(wx @ f) + rx * self._mass) + i_alpha
+        z = num / (may + self._mg)
         return z, min(z - lo, hi - z)
 
     def __call__(self, t_s: float, knee_q_rad, knee_qd_rad_s) -> tuple[float, float]:
@@ -200,7 +224,8 @@ class MeasuredBalance:
 def _floats(v) -> list[float]:
     """``v`` (a number, sequence or array) as a flat list of floats."""
     if isinstance(v, np.ndarray):
-        return v.astype(float, copy=False).ravel().tolist()
+        return v.ravel().tolist() if v.dtype == np.float64 else \
+            v.astype(float).ravel().tolist()
     if isinstance(v, (list, tuple)):
         return [float(x) for x in np.ravel(v)] if any(
             isinstance(x, (list, tuple, np.ndarray)) for x in v) else [float(x) for x in v]
@@ -232,8 +257,9 @@ class SafetyLogic:
                            (knee_q_rad, knee_qd_rad_s, knee_torque_nm, motor_current_a))
         dbm = None if dbm_m is None else float(dbm_m)
         isfinite = math.isfinite
-        if (dbm is not None and not isfinite(dbm)) or any(
-                v is not None and not all(isfinite(x) for x in v) for v in (q, qd, tau, cur)):
+        given = [v for v in (q, qd, tau, cur) if v]
+        if (dbm is not None and not isfinite(dbm)) or not all(
+                all(map(isfinite, v)) for v in given):
             out.add("non_finite")
             return out | ({"stale_input"} if stale else set())
         if stale:
@@ -243,21 +269,27 @@ class SafetyLogic:
                 out.add("dbm_below_margin")
             elif dbm < lim.dbm_warn_m:
                 out.add("dbm_warn")
-        if q is not None and any(x < lim.knee_angle_min_rad or x > lim.knee_angle_max_rad
-                                 for x in q):
+        # every value is finite here: the extremes decide each check
+        if q and (min(q) < lim.knee_angle_min_rad or max(q) > lim.knee_angle_max_rad):
             out.add("out_of_range")
-        if qd is not None and any(abs(x) > lim.knee_speed_limit_rad_s for x in qd):
+        if qd and max(map(abs, qd)) > lim.knee_speed_limit_rad_s:
             out.add("over_speed")
-        if tau is not None and any(abs(x) > lim.knee_torque_limit_nm for x in tau):
+        if tau and max(map(abs, tau)) > lim.knee_torque_limit_nm:
             out.add("over_torque")
-        if cur is not None and any(abs(x) >= lim.motor_current_limit_a  # at the limit: a
-                                   for x in cur):  # clamp at it must trip
-            out.add("over_current")
+        if cur and max(map(abs, cur)) >= lim.motor_current_limit_a:  # at the limit: a clamp
+            out.add("over_current")  # at it must trip
         return out
 
     def update(self, conditions: set[str], now_s: float | None = None) -> SafetyLevel:
         """One evaluation: debounce, grade, latch; returns the level in force. ``now_s``
         (monotonic s) dates the conditions for the reset's hold-off."""
+        if not conditions and not self._last_conditions and self._counts:
+            # nothing holds now nor held last time: every count stays 0, nothing trips; only
+            # a latched stop's persistence count restarts (the general path's result, without
+            # its dozen dict updates per evaluation)
+            if self.latched == SafetyLevel.STOP_ASSIST:
+                self._stop_count = 0
+            return max(self.latched, SafetyLevel.OK)
         if now_s is not None:
             for name in conditions:
                 if CONDITION_LEVEL[name] >= SafetyLevel.STOP_ASSIST:

@@ -149,6 +149,67 @@ class MeasuredKneeDynamics:
             omega0 = tree.A @ table.qd[k] - D @ qdk
             rows.append((theta0, omega0, tree.A @ table.qdd[k], L, c0, wI, S, D, len(wI)))
         self._rows = rows
+        self._fold_rows(table)
+
+    def _fold_rows(self, table) -> None:
+        """The constants of :meth:`knee_rows` folded per load case and per tick.
+
+        With ``f = [cos theta; sin theta]`` (18,) and ``[P; R]`` (18, 3) as in the class notes
+        (column 0 the state's, columns 1-2 the derivatives by the knee accelerations),
+        ``tau = G(f) [P; R] + g(f) + E``: ``[G g] = f @ T`` is linear in ``f`` (``T``, per
+        load case, sums each chain's ``select^T diag(cos) L_V - select^T diag(sin) L_U`` and
+        the gravity constants the same way), ``E`` is the inertia term
+        ``select^T diag(w I) [theta'' | D]`` of the tick. Smooth load sharing scales the two
+        chains' select rows by the tick's shares, so ``T`` is their share-weighted sum.
+        One tick is then about ten fixed-size numpy operations instead of thirty.
+        """
+        nseg = len(SEGMENTS)
+        half = np.pi / 2
+
+        def fold(L, c0, S, nc):
+            T = np.zeros((2 * nseg, 2, 2 * nseg + 1))
+            for c in range(nc):
+                u, v = slice(2 * c * nseg, (2 * c + 1) * nseg), \
+                    slice((2 * c + 1) * nseg, (2 * c + 2) * nseg)
+                lu, lv, cu, cv = L[u], L[v], c0[u], c0[v]
+                sc = S[c * nseg:(c + 1) * nseg]  # (9, 2)
+                T[:nseg, :, :2 * nseg] += sc[:, :, None] * lv[:, None, :]
+                T[:nseg, :, 2 * nseg] += sc * cv[:, None]
+                T[nseg:, :, :2 * nseg] -= sc[:, :, None] * lu[:, None, :]
+                T[nseg:, :, 2 * nseg] -= sc * cu[:, None]
+            return T.reshape(2 * nseg, -1)
+
+        folded = {}
+        for key, (L, c0, wI, S, D, tree) in self._cases.items():
+            nc = len(wI)
+            # theta + pi/2 (cos), theta (sin), theta + pi (-sin), theta + pi/2 (cos), omega x 2
+            big = np.zeros((6 * nseg, 4))
+            big[:4 * nseg, :2] = np.vstack([D] * 4)
+            big[4 * nseg:, 2:] = np.vstack([D] * 2)
+            if key[1] == "smooth":
+                # per chain, unscaled: the tick's shares weight the two folds
+                T = np.hstack([fold(L[c * 2 * nseg:(c + 1) * 2 * nseg],
+                                    c0[c * 2 * nseg:(c + 1) * 2 * nseg],
+                                    S[c * nseg:(c + 1) * nseg], 1) for c in range(nc)])
+            else:
+                T = fold(L, c0, S, nc)
+            folded[key] = (big, np.vstack([D, D]), T)
+        share = getattr(table, "rear_share", None)
+        offset = np.concatenate([np.full(nseg, half), np.zeros(nseg), np.full(nseg, np.pi),
+                                 np.full(nseg, half)])
+        fast = []
+        for k, (theta0, omega0, alpha, L, c0, wI, S, D, nc) in enumerate(self._rows):
+            right, double = bool(table.stance_right[k]), bool(table.double_support[k])
+            smooth = k in self._couple
+            big, d2, T = folded[(right, "smooth" if smooth else double)]
+            base = np.concatenate([np.tile(theta0, 4) + offset, omega0, omega0])
+            # the inertia term: select^T diag(w I) [alpha | D] (S already share-scaled)
+            cols = np.column_stack((alpha, D))
+            E = sum(S[c * nseg:(c + 1) * nseg].T @ (wI[c][:, None] * cols) for c in range(nc))
+            weights = np.array([share[k], 1.0 - share[k]]) if smooth else None
+            fast.append((base, big, np.concatenate([alpha, alpha]), d2, T, weights,
+                         E[:, 0].copy(), E[:, 1:].copy()))
+        self._fast = fast
 
     def knee_torque(self, k: int, knee_q_rad, knee_qd_rad_s) -> NDArray[np.float64]:
         """Required knee torques (2,) [right, left] at tick ``k`` and the measured knees."""
@@ -211,29 +272,29 @@ class MeasuredKneeDynamics:
         ``c`` (2,) the rest (``h_K + M_KO q''_O`` there): the torques are affine in the knee
         accelerations, the other joints' accelerations being the row's.
         """
-        theta0, omega0, alpha, L, c0, wI, S, D, n_chains = self._rows[k]
-        theta = theta0 + D @ knee_q_rad
-        omega = omega0 + D @ knee_qd_rad_s
-        cs, sn = np.cos(theta), np.sin(theta)
-        w2 = omega * omega
-        # column 0: [P; R] at the row's accelerations; columns 1-2: d[P; R]/d q''_K
-        pr = np.empty((2 * cs.size, 3))
-        pr[:cs.size, 0] = -sn * alpha - cs * w2
-        pr[cs.size:, 0] = cs * alpha - sn * w2
-        pr[:cs.size, 1:] = -sn[:, None] * D
-        pr[cs.size:, 1:] = cs[:, None] * D
-        uv = L @ pr
-        uv[:, 0] += c0
-        uv = uv.reshape(n_chains, 2, -1, 3)
-        q_gen = cs[:, None] * uv[:, 1] - sn[:, None] * uv[:, 0]
-        q_gen[..., 0] += wI * alpha
-        q_gen[..., 1:] += wI[..., None] * D
-        out = S.T @ q_gen.reshape(-1, 3)
+        base, big, alpha2, d2, T, weights, e0, e12 = self._fast[k]
+        n2 = 2 * len(SEGMENTS)
+        ang = base + big @ np.concatenate((knee_q_rad, knee_qd_rad_s))
+        s = np.sin(ang[:2 * n2])  # [cos; sin] then [-sin; cos] (see _fold_rows)
+        f, fp = s[:n2], s[n2:]
+        w = ang[2 * n2:]
+        # [P; R]: column 0 at the row's accelerations, columns 1-2 d/d q''_K
+        pr0 = fp * alpha2 - f * (w * w)
+        pr12 = fp[:, None] * d2
+        G = f @ T
+        if weights is not None:
+            G = weights @ G.reshape(2, -1)
+        G = G.reshape(2, -1)
+        Gm = G[:, :n2]
+        out0 = Gm @ pr0 + G[:, n2] + e0
+        A = Gm @ pr12 + e12
         if k in self._couple:
-            out = out + self._couple_value(k, cs, sn, alpha, pr)
-        A = out[:, 1:]
+            cs, sn = f[:n2 // 2], f[n2 // 2:]
+            out = np.column_stack((out0, A)) + self._couple_value(
+                k, cs, sn, self._rows[k][2], np.column_stack((pr0, pr12)))
+            out0, A = out[:, 0], out[:, 1:]
         qdd0, qdd1 = self._qdd_knee[k]
-        return A, out[:, 0] - A[:, 0] * qdd0 - A[:, 1] * qdd1
+        return A, out0 - A[:, 0] * qdd0 - A[:, 1] * qdd1
 
 
 def _com_coef(chain) -> NDArray:

@@ -31,6 +31,7 @@ the same numbers as the core's path to rounding (tested). Off-grid times use the
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,11 +71,14 @@ class MotorConfig:
 def winding_step(motor: MotorConfig, winding_c: NDArray, pinion_nm: NDArray,
                  dt_s: float) -> NDArray:
     """Winding temperatures (2,) deg C after ``dt_s`` at pinion torque ``pinion_nm`` (2,):
-    copper loss ``k tau^2`` into a first-order thermal model (explicit Euler)."""
-    loss = motor.copper_loss_k_w_per_nm2 * pinion_nm**2
-    return winding_c + dt_s * (loss - (winding_c - motor.ambient_c)
-                               / motor.thermal_resistance_k_per_w) \
-        / motor.thermal_capacitance_j_per_k
+    copper loss ``k tau^2`` into a first-order thermal model (explicit Euler). Plain floats
+    per winding (the same operations, in the same order, as on arrays)."""
+    k, amb = motor.copper_loss_k_w_per_nm2, motor.ambient_c
+    r, c = motor.thermal_resistance_k_per_w, motor.thermal_capacitance_j_per_k
+    (w0, w1), (p0, p1) = np.asarray(winding_c, dtype=float).tolist(), \
+        np.asarray(pinion_nm, dtype=float).tolist()
+    return np.array((w0 + dt_s * (k * (p0 * p0) - (w0 - amb) / r) / c,
+                     w1 + dt_s * (k * (p1 * p1) - (w1 - amb) / r) / c))
 
 
 def knee_rows(body: BodyModel, chains: dict, q: NDArray, qd: NDArray, qdd_ref: NDArray,
@@ -192,7 +196,7 @@ class KneePlant:
         d0, d1 = float(device_torque_nm[0]), float(device_torque_nm[1])
         q0, q1 = float(self.q[0]), float(self.q[1])
         v0, v1 = float(self.qd[0]), float(self.qd[1])
-        n_sub = max(1, int(np.ceil(dt_s / self.max_substep_s - 1e-9)))
+        n_sub = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
         h = dt_s / n_sub
         share, kp, kd = self.patient_share, self.patient_kp, self.patient_kd
         lkp, lkd = self.LOOP_KP, self.LOOP_KD
