@@ -16,8 +16,9 @@ deadline, so what is measured is the tick's work without the sleep. Figures:
   conditions, update), driver status, the observation hand-off (ring put); the remainder is
   the loop's own code (the row tuple, bookkeeping);
 - the publisher (the node's executor thread, not the loop's): CPU per row of
-  ``ControlLoopNode.publish`` with its C publishers replaced by a no-op (the serialisation)
-  and with them (rcl/DDS publish with no subscriber matched in the leased domain).
+  ``ControlLoopNode.publish`` with no subscriber matched in the leased domain (topics nobody
+  subscribes to are skipped) and, with ``--recorder``, with a recorder process subscribed to
+  every topic (serialisation and the rcl/DDS publish of each message).
 
 The machine is shared: medians are printed beside the means, and the load average.
 """
@@ -118,21 +119,35 @@ def part_table(node, n: int) -> dict[str, np.ndarray]:
     return out
 
 
-def publisher_cost(node, rows: int) -> tuple[float, float]:
-    """CPU us per row of ``node.publish`` without and with the C publishers."""
+def publisher_cost(node, rows: int) -> float:
+    """CPU us per row of ``node.publish`` (the executor thread's work for the loop's rows)."""
     loop, ring = node.loop, node.ring
     node.rows_per_publish = 1 << 30
-    res = []
-    real = node.raw_pubs
-    for raw in (False, True):
-        node.raw_pubs = real if raw else [lambda _b: None] * len(real)
-        run_ticks(loop, rows)  # rows in the ring
-        ring.tail = ring.head - rows
-        c0 = time.thread_time()
-        node.publish()
-        res.append((time.thread_time() - c0) / rows * 1e6)
-    node.raw_pubs = real
-    return res[0], res[1]
+    run_ticks(loop, rows)  # rows in the ring
+    ring.tail = ring.head - rows
+    c0 = time.thread_time()
+    node.publish()
+    return (time.thread_time() - c0) / rows * 1e6
+
+
+def start_recorder(node):
+    """A recorder process subscribed to every topic the loop node publishes, matched."""
+    import json
+    import subprocess
+
+    from orthosis_ros.commands.bringup import RECORD_TOPICS
+    from orthosis_ros.ros.topics import DESIGN_TOPIC
+    topics = [t for t in RECORD_TOPICS if t != "/" + DESIGN_TOPIC]
+    bag = os.path.join(tempfile.mkdtemp(prefix="bench_loop_tick_"), "bag")
+    proc = subprocess.Popen([sys.executable, "-m", "orthosis_ros.nodes.recorder", "--ros-args",
+                             "-p", f"bag_path:={bag}", "-p", f"topics:={json.dumps(topics)}",
+                             "-p", f"types:={json.dumps([RECORD_TOPICS[t] for t in topics])}"],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    end = time.monotonic() + 60.0
+    while time.monotonic() < end and not all(p.get_subscription_count() > 0
+                                             for p in node.pubs):
+        time.sleep(0.1)
+    return proc
 
 
 def main(argv=None) -> int:
@@ -140,6 +155,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0, help="loop rate (Hz)")
     ap.add_argument("--ticks", type=int, default=20000, help="ticks per measurement")
     ap.add_argument("--profile", action="store_true", help="also print cProfile's top 30")
+    ap.add_argument("--recorder", action="store_true",
+                    help="also measure the publisher with a recorder process subscribed to "
+                         "every topic (orthosis_ros.nodes.recorder, as bench_nodes runs it)")
     args = ap.parse_args(argv)
     from orthosis_ros.ros.domain_leases import lease_domain
     domain, lock = lease_domain()
@@ -172,10 +190,19 @@ def main(argv=None) -> int:
         print(f"{'the loop own (rest)':24s} {'':8s} {total.mean() / 1e3 - top:8.2f}")
         print(f"{'tick (timers on)':24s} {np.median(total) / 1e3:8.2f} "
               f"{total.mean() / 1e3:8.2f} {np.percentile(total, 99) / 1e3:8.2f}")
-        ser, pub = publisher_cost(node, min(args.ticks, node.ring.capacity // 2))
-        print(f"publisher (executor thread): CPU {ser:.1f} us per row serialising, {pub:.1f} us "
-              f"with the C publishers ({pub * args.rate / 1e6:.3f} of a core at "
-              f"{args.rate:g} Hz, no subscriber)")
+        rows = min(args.ticks, node.ring.capacity // 2)
+        pub = publisher_cost(node, rows)
+        print(f"publisher (executor thread): CPU {pub:.1f} us per row with no subscriber "
+              f"({pub * args.rate / 1e6:.3f} of a core at {args.rate:g} Hz)")
+        if args.recorder:
+            rec = start_recorder(node)
+            try:
+                pub = publisher_cost(node, rows)
+                print(f"  with a recorder subscribed to every topic: {pub:.1f} us per row "
+                      f"({pub * args.rate / 1e6:.3f} of a core at {args.rate:g} Hz)")
+            finally:
+                rec.send_signal(2)
+                rec.wait(30)
         if args.profile:
             pr = cProfile.Profile()
             pr.enable()

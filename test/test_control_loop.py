@@ -111,6 +111,45 @@ def test_observation_ring_keeps_order_counts_overwritten_and_decimated():
     assert ring.head == 21 and ring.tail == 21
 
 
+def test_heartbeat_bytes_are_rclpys_serialisation_of_the_message_in_every_state():
+    """The observation publisher's safety/state bytes (laid out once per state, the sequence
+    joined in) against rclpy's serialisation of the same DiagnosticStatus: every level, with
+    and without reasons and latch, reset counts and sequences of 1 to 4 digits."""
+    from orthosis_ros.ros.cdr import serialize_cdr
+    from orthosis_ros.ros.heartbeat import HeartbeatWriter, parse_heartbeat
+    fast, ref = HeartbeatWriter("run-7"), HeartbeatWriter("run-7")
+    states = [(level, reasons, latched, resets) for level in range(4)
+              for reasons in ((), ("dbm_warn",), ("loop_overrun", "stale_input"))
+              for latched in (False, True) for resets in (0, 3, 12345)]
+    n = 0
+    for state in states * 15:
+        assert fast.write_cdr(*state) == serialize_cdr(ref.write(*state)), (state, fast.seq)
+        n += 1
+    assert fast.seq == ref.seq == n > 1000  # sequences of four digits were joined in
+    hb = parse_heartbeat(ref.msg)
+    assert (hb.seq, hb.level, hb.token) == (n, states[-1][0], "run-7")
+
+
+def test_a_latched_stop_escalates_only_after_escalate_after_evaluations_running():
+    """The safety logic's persistence count: clean evaluations between stops (the no-condition
+    evaluation's short path) restart it; ``escalate_after`` stops in a row de-energise."""
+    logic = SafetyLogic(SafetyLimits(escalate_after=50))
+    assert logic.update(set(), 0.0) == SafetyLevel.OK
+    for _ in range(3):  # the short path from the second clean evaluation on
+        assert logic.update(set(), 0.0) == SafetyLevel.OK and logic._stop_count == 0
+    assert logic.update({"stale_input"}, 1.0) == SafetyLevel.STOP_ASSIST  # latched, count 1
+    for _ in range(48):
+        logic.update({"stale_input"}, 1.0)
+    assert logic._stop_count == 49 and logic.latched == SafetyLevel.STOP_ASSIST
+    for _ in range(2):  # clean: the latch holds, the count restarts
+        assert logic.update(set(), 2.0) == SafetyLevel.STOP_ASSIST and logic._stop_count == 0
+    for _ in range(49):
+        assert logic.update({"stale_input"}, 3.0) == SafetyLevel.STOP_ASSIST
+    assert logic.update({"stale_input"}, 3.0) == SafetyLevel.DE_ENERGISE  # the 50th running
+    assert logic.latched_reasons == ("stale_input", "persistent_stop")
+    assert logic.update(set(), 4.0) == SafetyLevel.DE_ENERGISE  # latched: no clean path out
+
+
 # --- gait clock ------------------------------------------------------------------------------
 
 def test_gait_clock_ticks_are_the_core_gait_on_the_grid_and_obey_start_stop_pause():

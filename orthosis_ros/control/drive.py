@@ -149,10 +149,10 @@ class Drive:
             d1 = p1 / ratio[1] if c1 > 0.0 else 0.0
         plant.step(t_cycle_s, dt, (d0, d1))
         kt, offset = p["torque_constant_nm_per_a"], p.get("fault_current_offset_a", 0.0)
-        current = np.array((p0 / kt + offset, p1 / kt + offset))
-        pinion = np.array((p0, p1))
+        i0, i1 = p0 / kt + offset, p1 / kt + offset
+        current, pinion = np.array((i0, i1)), np.array((p0, p1))
         self.winding_c = self.thermal(self.winding_c, pinion, dt)
-        self.guard.measured(now_s, current, self.winding_c)
+        self.guard.measured(now_s, (i0, i1), self.winding_c.tolist())
         q = self.sensors.read(plant.q)
         qd = np.array(plant.qd, dtype=float)
         self.enc = (q, qd)

@@ -161,7 +161,9 @@ class MeasuredKneeDynamics:
         the gravity constants the same way), ``E`` is the inertia term
         ``select^T diag(w I) [theta'' | D]`` of the tick. Smooth load sharing scales the two
         chains' select rows by the tick's shares, so ``T`` is their share-weighted sum.
-        One tick is then about ten fixed-size numpy operations instead of thirty.
+        ``c`` is the torque at zero knee accelerations: the same form with the row's
+        ``theta''`` less the knees' part. One tick is then about fifteen fixed-size numpy
+        operations instead of thirty (half the time).
         """
         nseg = len(SEGMENTS)
         half = np.pi / 2
@@ -207,8 +209,12 @@ class MeasuredKneeDynamics:
             cols = np.column_stack((alpha, D))
             E = sum(S[c * nseg:(c + 1) * nseg].T @ (wI[c][:, None] * cols) for c in range(nc))
             weights = np.array([share[k], 1.0 - share[k]]) if smooth else None
-            fast.append((base, big, np.concatenate([alpha, alpha]), d2, T, weights,
-                         E[:, 0].copy(), E[:, 1:].copy()))
+            # c = tau at zero knee accelerations: the row's alpha less the knees' part (and
+            # the inertia term's), so no A q''_K,ref is taken off per tick
+            qdd_k = np.array(self._qdd_knee[k])
+            alpha2 = np.concatenate([alpha, alpha])
+            fast.append((base, big, alpha2 - d2 @ qdd_k, d2, T, weights,
+                         E[:, 0] - E[:, 1:] @ qdd_k, E[:, 1:].copy(), alpha2, E[:, 0].copy()))
         self._fast = fast
 
     def knee_torque(self, k: int, knee_q_rad, knee_qd_rad_s) -> NDArray[np.float64]:
@@ -272,29 +278,30 @@ class MeasuredKneeDynamics:
         ``c`` (2,) the rest (``h_K + M_KO q''_O`` there): the torques are affine in the knee
         accelerations, the other joints' accelerations being the row's.
         """
-        base, big, alpha2, d2, T, weights, e0, e12 = self._fast[k]
+        base, big, alpha2, d2, T, weights, e0, e12, alpha2_ref, e0_ref = self._fast[k]
         n2 = 2 * len(SEGMENTS)
         ang = base + big @ np.concatenate((knee_q_rad, knee_qd_rad_s))
         s = np.sin(ang[:2 * n2])  # [cos; sin] then [-sin; cos] (see _fold_rows)
         f, fp = s[:n2], s[n2:]
-        w = ang[2 * n2:]
-        # [P; R]: column 0 at the row's accelerations, columns 1-2 d/d q''_K
-        pr0 = fp * alpha2 - f * (w * w)
+        w2 = ang[2 * n2:]
+        w2 = w2 * w2
+        # [P; R] d/d q''_K (columns 1-2) and, for c, at zero knee accelerations
         pr12 = fp[:, None] * d2
         G = f @ T
         if weights is not None:
             G = weights @ G.reshape(2, -1)
         G = G.reshape(2, -1)
         Gm = G[:, :n2]
-        out0 = Gm @ pr0 + G[:, n2] + e0
         A = Gm @ pr12 + e12
-        if k in self._couple:
-            cs, sn = f[:n2 // 2], f[n2 // 2:]
-            out = np.column_stack((out0, A)) + self._couple_value(
-                k, cs, sn, self._rows[k][2], np.column_stack((pr0, pr12)))
-            out0, A = out[:, 0], out[:, 1:]
+        if k not in self._couple:
+            return A, Gm @ (fp * alpha2 - f * w2) + G[:, n2] + e0
+        # the feet's couple needs [P; R] at the row's accelerations
+        pr0 = fp * alpha2_ref - f * w2
+        out = np.column_stack((Gm @ pr0 + G[:, n2] + e0_ref, A)) + self._couple_value(
+            k, f[:n2 // 2], f[n2 // 2:], self._rows[k][2], np.column_stack((pr0, pr12)))
+        A = out[:, 1:]
         qdd0, qdd1 = self._qdd_knee[k]
-        return A, out0 - A[:, 0] * qdd0 - A[:, 1] * qdd1
+        return A, out[:, 0] - A[:, 0] * qdd0 - A[:, 1] * qdd1
 
 
 def _com_coef(chain) -> NDArray:

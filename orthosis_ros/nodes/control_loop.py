@@ -559,34 +559,30 @@ class ControlLoopNode(LifecycleNode):
         self._check_finished()
         ring = self.ring
         events = self.loop.events
-        (p_ref, p_phase, p_cmd, p_motor, p_out, p_js, p_motor_states, p_status, p_zmp, p_dbm,
-         p_state, p_diag) = self.pubs
+        p_state, p_diag = self.pubs[10:12]
+        # a topic nobody subscribes to is neither serialised nor published (matched
+        # subscriptions counted once per call: a subscriber that matches now gets the rows
+        # from the next call on, as if it had matched a publish period later)
+        sinks = self._sinks()
+        live_state, live_diag = sinks[-2:]
         while events and events[0].k < 0:  # the heartbeat before the first tick
-            self._publish_event(events.popleft(), p_state, p_diag)
-        ref_cdr = self.ref_cdr
-        # the C publishers' publish_raw, bound once (Publisher.publish checks the type and
-        # takes the handle's guard on every call; the publishers live until on_cleanup, which
-        # runs in this executor's thread)
-        (r_ref, r_phase, r_cmd, r_motor, r_out, r_js, r_ms, r_status, r_zmp,
-         r_dbm) = self.raw_pubs
-        phase_w, cmd_w, motor_w = self.phase_writer.write, self.cmd_writer.write, \
-            self.motor_writer.write
-        out_w, status_w, js_w = self.out_writer.write, self.status_writer.write, \
-            self.js_writer.write
-        ms_w = self.motor_writer_states.write
-        zmp_w, dbm_w = self.zmp_writer.write, self.dbm_writer.write
+            self._publish_event(events.popleft(), p_state, p_diag, live_state, live_diag)
+        ((r_ref, ref_w), (r_phase, phase_w), (r_cmd, cmd_w), (r_motor, motor_w),
+         (r_out, out_w), (r_js, js_w), (r_ms, ms_w), (r_status, status_w), (r_zmp, zmp_w),
+         (r_dbm, dbm_w)) = sinks[:10]
         # at most four publish periods' rows per call, so services are answered in between
         # while the publisher catches up (behind by half the ring, the ring decimates)
         for r in ring.take(self.rows_per_publish):
             if r[68] > 0:  # after the gait: no phase or command, the driver's and monitor's
-                self._publish_readings(r)
+                self._publish_readings(r, sinks)
                 k = r[0]
                 while events and events[0].k <= k:
-                    self._publish_event(events.popleft(), p_state, p_diag)
+                    self._publish_event(events.popleft(), p_state, p_diag, live_state,
+                                        live_diag)
                 continue
             stamp = r[54]
             sec, nsec = divmod(stamp, 1_000_000_000)
-            r_ref(stamp_reference(ref_cdr[int(r[1])], stamp))
+            r_ref(ref_w(int(r[1]), stamp))
             r_phase(phase_w(r[2:8]))
             r_cmd(cmd_w(sec, nsec, (r[8], r[9]), (r[10], r[11]), (r[25], r[26])))
             r_motor(motor_w(sec, nsec, None, (r[18], r[19]), (r[27], r[28])))
@@ -603,9 +599,9 @@ class ControlLoopNode(LifecycleNode):
                     r_dbm(dbm_w(r[50]))
             k = r[0]
             while events and events[0].k <= k:
-                self._publish_event(events.popleft(), p_state, p_diag)
+                self._publish_event(events.popleft(), p_state, p_diag, live_state, live_diag)
         while events and not self.active:  # the loop has stopped: send what is left
-            self._publish_event(events.popleft(), p_state, p_diag)
+            self._publish_event(events.popleft(), p_state, p_diag, live_state, live_diag)
         now = time.monotonic()
         if now - self.last_hb_pub >= self.p["safety_monitor"]["heartbeat_period_s"]:
             # no evaluation sent one (before the gait, paused, stopped): the heartbeat of the
@@ -622,25 +618,49 @@ class ControlLoopNode(LifecycleNode):
             self.last_loop_diag = now
             self._publish_loop_diag(p_diag)
 
-    def _publish_readings(self, r) -> None:
+    def _sinks(self) -> tuple:
+        """This call's (publish_raw, writer) of each per-tick topic, in :attr:`pubs` order, a
+        no-op pair for a topic with no subscription matched; then whether ``safety/state``
+        and ``/diagnostics`` have one."""
+        ref_cdr = self.ref_cdr
+        # the C publishers' publish_raw, bound once (Publisher.publish checks the type and
+        # takes the handle's guard on every call; the publishers live until on_cleanup, which
+        # runs in this executor's thread)
+        writers = (lambda kc, stamp: stamp_reference(ref_cdr[kc], stamp),
+                   self.phase_writer.write, self.cmd_writer.write, self.motor_writer.write,
+                   self.out_writer.write, self.js_writer.write, self.motor_writer_states.write,
+                   self.status_writer.write, self.zmp_writer.write, self.dbm_writer.write)
+        live = [p.get_subscription_count() > 0 for p in self.pubs]
+        return tuple((raw, w) if on else (_skip, _skip)
+                     for raw, w, on in zip(self.raw_pubs, writers, live)) + tuple(live[10:])
+
+    def _publish_readings(self, r, sinks) -> None:
         """A row after the gait: ``driver/status``, ``joint_states`` and the ZMP/DBM of the
         reading (the driver node's own timer and the monitor go on in the node graph)."""
-        (_, _, _, _, _, r_js, r_ms, r_status, r_zmp, r_dbm) = self.raw_pubs
-        r_status(self.status_writer.write(r[31:39] + r[56:68]))
+        ((r_js, js_w), (r_ms, ms_w), (r_status, status_w), (r_zmp, zmp_w),
+         (r_dbm, dbm_w)) = sinks[5:10]
+        r_status(status_w(r[31:39] + r[56:68]))
         if r[39] > 0:
             ms, mn = divmod(r[55], 1_000_000_000)
-            r_ms(self.motor_writer_states.write(ms, mn, effort=(r[46], r[47])))
-            r_js(self.js_writer.write(ms, mn, (r[40], r[41]), (r[42], r[43]), (r[44], r[45])))
+            r_ms(ms_w(ms, mn, effort=(r[46], r[47])))
+            r_js(js_w(ms, mn, (r[40], r[41]), (r[42], r[43]), (r[44], r[45])))
             if r[48] > 0 and not math.isnan(r[50]):
-                r_zmp(self.zmp_writer.write(ms, mn, r[49]))
-                r_dbm(self.dbm_writer.write(r[50]))
+                r_zmp(zmp_w(ms, mn, r[49]))
+                r_dbm(dbm_w(r[50]))
 
-    def _publish_event(self, ev, p_state, p_diag) -> None:
-        # safety/state: the monitor's heartbeat (seq, level, reasons, latch, resets, token)
-        p_state.publish(self.heartbeat.write_cdr(ev.hb_level, ev.hb_reasons, ev.latched,
-                                                 ev.reset_count))
+    def _publish_event(self, ev, p_state, p_diag, live_state: bool = True,
+                       live_diag: bool = True) -> None:
+        """``safety/state`` (and ``/diagnostics`` when due) of a loop evaluation; with no
+        subscriber on one, its sequence still counts (``live_state`` False) or nothing is
+        filled (``live_diag`` False)."""
+        if not live_state:
+            self.heartbeat.seq += 1  # the evaluation happened: the sequence counts it
+        else:
+            # safety/state: the monitor's heartbeat (seq, level, reasons, latch, resets, token)
+            p_state.publish(self.heartbeat.write_cdr(ev.hb_level, ev.hb_reasons, ev.latched,
+                                                     ev.reset_count))
         self.last_hb_pub = time.monotonic()
-        if ev.diagnostics:
+        if ev.diagnostics and live_diag:
             d = self.msg_diag
             d.header.stamp = self.get_clock().now().to_msg()
             st = d.status[0]
@@ -689,6 +709,10 @@ class ControlLoopNode(LifecycleNode):
         st.values = [KeyValue(key=k, value=str(v)) for k, v in s.items()
                      if k != "safety_events"]
         p_diag.publish(d)
+
+
+def _skip(*_args, **_kwargs) -> None:
+    """The writer and publisher of a topic nobody subscribes to."""
 
 
 def reference_cdr(clock: GaitClock, token: str) -> list[bytes]:

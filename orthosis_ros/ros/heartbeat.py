@@ -66,6 +66,7 @@ class HeartbeatWriter:
         self.values[5].value = token
         self.seq = 0
         self._head = self._token = None  # write_cdr's fixed parts, laid out once
+        self._parts: dict = {}  # state -> the bytes before and after the sequence
 
     def write(self, level: int, reasons, latched: bool, reset_count: int) -> DiagnosticStatus:
         self.seq += 1
@@ -84,6 +85,19 @@ class HeartbeatWriter:
         tenth of the cost of converting the message to C on each publish. Shares the sequence
         with :meth:`write`."""
         self.seq += 1
+        key = (level, tuple(reasons), bool(latched), int(reset_count))
+        parts = self._parts.get(key)
+        if parts is None:  # laid out once per state (the monitor's states are few)
+            if len(self._parts) > 256:
+                self._parts.clear()
+            parts = self._parts[key] = self._layout(*key)
+        head, tail = parts
+        return head + _cdr_kv("seq", str(self.seq)) + tail
+
+    def _layout(self, level: int, reasons: tuple, latched: bool, reset_count: int
+                ) -> tuple[bytes, bytes]:
+        """The CDR bytes before the ``seq`` key-value and after it, for this state (every
+        key-value is padded to 4 bytes, so the parts join at any ``seq``)."""
         if self._head is None:
             m = self.msg
             self._head = _cdr_string(m.name) + _cdr_string(m.hardware_id)
@@ -100,13 +114,12 @@ class HeartbeatWriter:
         out += _cdr_string(LEVEL_NAMES[level])
         out += self._head[name_end:]
         out += _COUNT_6
-        out += _cdr_kv("seq", str(self.seq))
-        out += _cdr_kv("level", str(int(level)))
-        out += _cdr_kv("reasons", ",".join(reasons))
-        out += _cdr_kv("latched", "1" if latched else "0")
-        out += _cdr_kv("reset_count", str(int(reset_count)))
-        out += self._token
-        return bytes(out)
+        tail = bytearray(_cdr_kv("level", str(int(level))))
+        tail += _cdr_kv("reasons", ",".join(reasons))
+        tail += _cdr_kv("latched", "1" if latched else "0")
+        tail += _cdr_kv("reset_count", str(int(reset_count)))
+        tail += self._token
+        return bytes(out), bytes(tail)
 
 
 _DIAG_BYTE = tuple(int.from_bytes(d, "little") if isinstance(d, bytes) else int(d)

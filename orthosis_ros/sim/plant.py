@@ -194,8 +194,8 @@ class KneePlant:
         (a00, a01), (a10, a11) = A.tolist()
         c0, c1 = c.tolist()
         d0, d1 = float(device_torque_nm[0]), float(device_torque_nm[1])
-        q0, q1 = float(self.q[0]), float(self.q[1])
-        v0, v1 = float(self.qd[0]), float(self.qd[1])
+        q0, q1 = self.q.tolist()
+        v0, v1 = self.qd.tolist()
         n_sub = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
         h = dt_s / n_sub
         share, kp, kd = self.patient_share, self.patient_kp, self.patient_kd
