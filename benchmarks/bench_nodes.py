@@ -503,13 +503,16 @@ def floor_figures(src: dict, sink: dict, rate_hz: float, seconds: float) -> dict
             "slots": slots, "lost_cmds": lost}
 
 
-def sleep_loop_missed(rate_hz: float, seconds: float) -> tuple[float, float, list[float]]:
+def sleep_loop_missed(rate_hz: float, seconds: float
+                      ) -> tuple[float, float, list[float], float]:
     """The machine's own floor for missed periods: a bare Python loop sleeping to absolute
     deadlines (no ROS), run alone. (share of periods woken more than one period late in %,
     worst lateness in us, lateness p50/p99/max in us: the floor of the loop's tick-start
-    jitter)."""
+    jitter; its thread's CPU as a share of one core: what waking at the rate costs alone, the
+    floor of the loop thread's CPU)."""
     period = 1.0 / rate_hz
     n = int(rate_hz * seconds)
+    c0 = time.thread_time()
     t0 = time.monotonic()
     late = np.empty(n)
     for k in range(n):
@@ -518,8 +521,9 @@ def sleep_loop_missed(rate_hz: float, seconds: float) -> tuple[float, float, lis
         if wait > 0:
             time.sleep(wait)
         late[k] = time.monotonic() - deadline
+    cpu = (time.thread_time() - c0) / (time.monotonic() - t0)
     return (100.0 * float(np.mean(late > period)), float(late.max()) * 1e6,
-            (np.percentile(late, [50, 99, 100]) * 1e6).tolist())
+            (np.percentile(late, [50, 99, 100]) * 1e6).tolist(), cpu)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -620,7 +624,8 @@ def run_loop(mode: str, rate_hz: float, seconds: float, executor_kind: str = "si
     n_late = float(np.sum(late[sel] > 1.0 / rate_hz))
     missed = 100.0 * (n_late + n_skip) / max(sel.sum() + n_skip, 1.0)
     return {"lateness_us": late[sel] * 1e6, "t2c_us": t2c[sel] * 1e6, "cpu": cpu,
-            "threads": threads, "missed_pct": missed,
+            "threads": threads, "ticks_per_s": float(sel.sum()) / seconds,
+            "missed_pct": missed,
             "skipped": stats["missed_periods"], "deadlines": stats["deadlines"],
             "ticks": ticks, "lost": lost, "ring_dropped": stats["observations_overwritten"]
             + stats["observations_decimated"], "overrun_faults": stats["overrun_faults"]}
@@ -771,9 +776,9 @@ def main(argv: list[str] | None = None) -> int:
     print("Missed periods of a bare Python loop sleeping to absolute deadlines (no ROS, nothing "
           "else of this benchmark running): what this machine gives a timer")
     for rate in rates:
-        miss, worst, jit = sleep_floor[rate]
+        miss, worst, jit, cpu = sleep_floor[rate]
         print(f"{rate:6g} Hz: {miss:.3f} % more than a period late, worst {worst:.0f} us; "
-              f"lateness p50 {jit[0]:.0f} us, p99 {jit[1]:.0f} us")
+              f"lateness p50 {jit[0]:.0f} us, p99 {jit[1]:.0f} us; CPU {cpu:.3f} of a core")
     if "loop" in modes:
         loop_report(results, rates, sleep_floor, verdicts)
     print()
@@ -810,7 +815,7 @@ def loop_report(results: dict, rates, sleep_floor: dict, verdicts: list) -> None
             continue
         j = _pct(r["lateness_us"], [50, 99, 100])
         t = _pct(r["t2c_us"], [50, 99, 100])
-        fm, _, fj = sleep_floor[rate]
+        fm, _, fj, _ = sleep_floor[rate]
         lost = sum(max(v, 0) for v in r["lost"].values())
         cpu_loop = r["cpu"].get("control_loop", float("nan"))
         cpu_rec = r["cpu"].get("recorder", float("nan"))
@@ -822,18 +827,31 @@ def loop_report(results: dict, rates, sleep_floor: dict, verdicts: list) -> None
               f"{r['skipped']:7d} {r['overrun_faults']:6d} | {lost} of "
               f"{r['ticks'] * len(PER_TICK)}, {r['ring_dropped']}")
     print("CPU of the control_loop process by thread (share of one core): the loop thread, the "
-          "main thread (executor: the observation publisher), the middleware's (dds.*), others")
+          "main thread (executor: the observation publisher), the middleware's (dds.*), others; "
+          "the bare sleep loop's thread at the same rate (what waking alone costs)")
     for rate in rates:
         r, _ = results.get((rate, "loop", "loop"), (None, 0.0))
         if r is not None:
-            print(f"{rate:6g} | " + ", ".join(f"{k} {v:.2f}" for k, v in r["threads"].items()))
+            print(f"{rate:6g} | " + ", ".join(f"{k} {v:.2f}" for k, v in r["threads"].items())
+                  + f" | bare sleep loop {sleep_floor[rate][3]:.3f}")
+    print("The same per tick run (CPU us per tick; under load ticks are skipped, so a share of a "
+          "core alone under-counts a loop that ran fewer ticks): whole process, loop thread, "
+          "main thread, dds threads; ticks run per second")
+    for rate in rates:
+        r, _ = results.get((rate, "loop", "loop"), (None, 0.0))
+        if r is not None and r["ticks_per_s"] > 0:
+            per = 1e6 / r["ticks_per_s"]
+            th = r["threads"]
+            print(f"{rate:6g} | {r['cpu'].get('control_loop', float('nan')) * per:6.0f} "
+                  f"{th['loop thread'] * per:6.0f} {th['main thread'] * per:6.0f} "
+                  f"{th['dds threads'] * per:6.0f} | {r['ticks_per_s']:.0f} ticks/s")
     for rate in rates:
         r, _ = results.get((rate, "loop", "loop"), (None, 0.0))
         if r is None:
             continue
         j = _pct(r["lateness_us"], [50, 99, 100])
         t = _pct(r["t2c_us"], [50, 99, 100])
-        fm, _, fj = sleep_floor[rate]
+        fm, _, fj, _ = sleep_floor[rate]
         lost = sum(max(v, 0) for v in r["lost"].values())
         cpu_loop = r["cpu"].get("control_loop", float("nan"))
         cpu_rec = r["cpu"].get("recorder", float("nan"))

@@ -167,19 +167,22 @@ class MeasuredBalance:
         offset = np.concatenate([np.full(nseg, np.pi / 2), np.zeros(nseg), np.full(nseg, np.pi),
                                  np.full(nseg, np.pi / 2)])
         self._mass = float(m.sum())
-        self._rows = []
-        for k in range(n):
-            right = bool(g.stance_right[k])
-            tree, W = trees[right]
+        # per tick, vectorised over the ticks of each stance side
+        right = np.asarray(g.stance_right, dtype=bool)
+        theta0, omega0, alpha = (np.empty((n, nseg)) for _ in range(3))
+        for side in (True, False):
+            tree = trees[side][0]
+            idx = right == side
             D = tree.A[:, KNEE_INDEX]
-            alpha = tree.A @ g.qdd[k]
-            theta0 = tree.A @ g.q[k] + tree.b - D @ g.q[k, KNEE_INDEX]
-            omega0 = tree.A @ g.qd[k] - D @ g.qd[k, KNEE_INDEX]
-            big, KW, wx = folded[right]
-            self._rows.append((np.concatenate([np.tile(theta0, 4) + offset, omega0, omega0]),
-                               big, np.concatenate([alpha, alpha]), KW, wx,
-                               float(g.root[k, 0]), float(g.root[k, 1]),
-                               float(inertia @ alpha), float(lo[k]), float(hi[k])))
+            alpha[idx] = g.qdd[idx] @ tree.A.T
+            theta0[idx] = g.q[idx] @ tree.A.T + tree.b - g.q[idx][:, KNEE_INDEX] @ D.T
+            omega0[idx] = g.qd[idx] @ tree.A.T - g.qd[idx][:, KNEE_INDEX] @ D.T
+        base = np.hstack([np.tile(theta0, 4) + offset, omega0, omega0])
+        alpha2 = np.hstack([alpha, alpha])
+        i_alpha = alpha @ inertia
+        self._rows = [(base[k], *folded[bool(right[k])][:1], alpha2[k],
+                       *folded[bool(right[k])][1:], float(g.root[k, 0]), float(g.root[k, 1]),
+                       float(i_alpha[k]), float(lo[k]), float(hi[k])) for k in range(n)]
 
     def tick_index(self, t_s: float) -> int | None:
         """Row for ``t_s``, or None off the grid."""

@@ -127,18 +127,21 @@ class MeasuredKneeDynamics:
                                      np.zeros((table.q.shape[0], 2)))
             patches = default_patches(body, rel, table.stance_right)
         self._couple = {}
+        # once: a GaitSamples computes these properties from its contact labels at each access
+        stance, doubles = np.asarray(table.stance_right), np.asarray(table.double_support)
+        self._stance, self._doubles = stance, doubles
         for k in range(table.q.shape[0]):
-            double = bool(table.double_support[k])
+            double = bool(doubles[k])
             smooth = double and share is not None
             if smooth:
-                right = bool(table.stance_right[k])
+                right = bool(stance[k])
                 sgn_rear = build_chain(body, "right" if right else "left").sign[KNEE_INDEX]
                 sgn_front = build_chain(body, "left" if right else "right").sign[KNEE_INDEX]
                 rear_col = 0 if right else 1
                 # rear knee: -sign C; front knee: +sign C (see dynamics.inverse_dynamics)
                 signs = np.where(np.arange(2) == rear_col, -sgn_rear, sgn_front)
                 self._couple[k] = (float(share[k]), patches[k], signs, right)
-            L, c0, wI, S, D, tree = self._cases[(bool(table.stance_right[k]),
+            L, c0, wI, S, D, tree = self._cases[(bool(stance[k]),
                                                  "smooth" if smooth else double)]
             if smooth:
                 half = S.shape[0] // 2
@@ -195,26 +198,43 @@ class MeasuredKneeDynamics:
                                     S[c * nseg:(c + 1) * nseg], 1) for c in range(nc)])
             else:
                 T = fold(L, c0, S, nc)
-            folded[key] = (big, np.vstack([D, D]), T)
+            # the inertia term's map select^T diag(w I), per chain (smooth: the shares weight)
+            M = [S[c * nseg:(c + 1) * nseg].T * wI[c] for c in range(nc)]
+            folded[key] = (big, np.vstack([D, D]), T, M if key[1] == "smooth" else [sum(M)], D)
         share = getattr(table, "rear_share", None)
         offset = np.concatenate([np.full(nseg, half), np.zeros(nseg), np.full(nseg, np.pi),
                                  np.full(nseg, half)])
-        fast = []
-        for k, (theta0, omega0, alpha, L, c0, wI, S, D, nc) in enumerate(self._rows):
-            right, double = bool(table.stance_right[k]), bool(table.double_support[k])
-            smooth = k in self._couple
-            big, d2, T = folded[(right, "smooth" if smooth else double)]
-            base = np.concatenate([np.tile(theta0, 4) + offset, omega0, omega0])
-            # the inertia term: select^T diag(w I) [alpha | D] (S already share-scaled)
-            cols = np.column_stack((alpha, D))
-            E = sum(S[c * nseg:(c + 1) * nseg].T @ (wI[c][:, None] * cols) for c in range(nc))
-            weights = np.array([share[k], 1.0 - share[k]]) if smooth else None
+        # per tick, vectorised over the ticks of each load case (a loop of small numpy calls
+        # per tick took seconds at 2 kHz)
+        n = len(self._rows)
+        theta0 = np.array([r[0] for r in self._rows])
+        omega0 = np.array([r[1] for r in self._rows])
+        alpha = np.array([r[2] for r in self._rows])
+        qdd = np.array(self._qdd_knee).reshape(n, 2)
+        base = np.hstack([np.tile(theta0, 4) + offset, omega0, omega0])
+        alpha2 = np.hstack([alpha, alpha])
+        keys = [(bool(self._stance[k]), "smooth" if k in self._couple
+                 else bool(self._doubles[k])) for k in range(n)]
+        e0, e12 = np.empty((n, 2)), np.empty((n, 2, 2))
+        alpha2c = np.empty_like(alpha2)
+        for key in set(keys):
+            idx = np.array([k for k in range(n) if keys[k] == key])
+            _, d2, _, M, D = folded[key]
+            w = np.column_stack([share[idx], 1.0 - share[idx]]) if key[1] == "smooth" \
+                else np.ones((idx.size, 1))
+            # E = sum_c w_c M_c [alpha | D]: column 0 per tick, columns 1-2 per tick's shares
+            e0[idx] = sum(w[:, c:c + 1] * (alpha[idx] @ Mc.T) for c, Mc in enumerate(M))
+            e12[idx] = sum(w[:, c, None, None] * (Mc @ D) for c, Mc in enumerate(M))
             # c = tau at zero knee accelerations: the row's alpha less the knees' part (and
             # the inertia term's), so no A q''_K,ref is taken off per tick
-            qdd_k = np.array(self._qdd_knee[k])
-            alpha2 = np.concatenate([alpha, alpha])
-            fast.append((base, big, alpha2 - d2 @ qdd_k, d2, T, weights,
-                         E[:, 0] - E[:, 1:] @ qdd_k, E[:, 1:].copy(), alpha2, E[:, 0].copy()))
+            alpha2c[idx] = alpha2[idx] - qdd[idx] @ d2.T
+        e0c = e0 - np.einsum("nij,nj->ni", e12, qdd)
+        fast = []
+        for k in range(n):
+            big, d2, T, _, _ = folded[keys[k]]
+            weights = np.array([share[k], 1.0 - share[k]]) if keys[k][1] == "smooth" else None
+            fast.append((base[k], big, alpha2c[k], d2, T, weights, e0c[k], e12[k], alpha2[k],
+                         e0[k]))
         self._fast = fast
 
     def knee_torque(self, k: int, knee_q_rad, knee_qd_rad_s) -> NDArray[np.float64]:

@@ -15,7 +15,9 @@ and unprefixed, ``rate_hz`` up to 2 kHz here), their services (``gait/start``, `
 byte for byte as the nodes write them. A tick's results go to an
 :class:`orthosis_ros.control.loop.ObservationRing`; a timer of the node's executor (another
 thread than the loop's) publishes them every ``publish_period_s``, decimating when it has
-fallen behind by half the ring and counting what it dropped.
+fallen behind by half the ring and counting what it dropped. A topic with no subscription
+matched at that call is neither serialised nor published (the heartbeat's sequence still
+counts every evaluation); a subscriber gets every row from the call after it matched.
 ``/diagnostics`` also carries an ``orthosis/control_loop`` status (ticks, missed periods,
 overrun faults, dropped observations) every ``safety_monitor.diagnostics_period_s``, and
 ``~/loop_stats`` (std_srvs/Trigger) returns them as JSON. A design published on
