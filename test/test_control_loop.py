@@ -647,6 +647,64 @@ def _spin_until(executor, pred, timeout_s):
     return pred()
 
 
+def test_loop_node_skips_topics_nobody_subscribes_to_and_sends_every_row_once_one_does(
+        leased_domain):
+    """The observation publisher serialises and publishes only topics with a subscription
+    matched: with a foreign node subscribed to joint_states only, no gait/phase message is
+    written; once it also subscribes to gait/phase, every later tick's phase arrives, and
+    joint_states never missed a tick. The heartbeat's sequence still counts every evaluation.
+    The loop is stepped by hand (the node configured, its thread not started)."""
+    rclpy = pytest.importorskip("rclpy")
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from orthosis_ros.nodes.control_loop import ControlLoopNode
+    rclpy.init()
+    executor = SingleThreadedExecutor()
+    node = probe = None
+    try:
+        node = ControlLoopNode(parameter_overrides=[Parameter("autostart", value=False)])
+        node.trigger_configure()
+        probe = rclpy.create_node("loop_skip_probe")
+        executor.add_node(probe)
+        js, phase = [], []
+        probe.create_subscription(JointState, "joint_states", lambda m: js.append(m), 10000)
+        p_phase, p_js = node.pubs[1], node.pubs[5]
+        assert _spin_until(executor, lambda: p_js.get_subscription_count() >= 1, 20.0)
+        writes = []
+        inner = node.phase_writer.write
+        node.phase_writer.write = lambda *a: writes.append(1) or inner(*a)
+        loop, ring = node.loop, node.ring
+        loop.clock.start()
+
+        def run(n):
+            for _ in range(n):
+                assert loop.step(time.time_ns())
+            while ring.head > ring.tail:
+                node.publish()
+        seq0 = node.heartbeat.seq
+        run(30)
+        assert _spin_until(executor, lambda: len(js) >= 30, 10.0) and len(js) == 30
+        assert p_phase.get_subscription_count() == 0 and writes == []  # nobody: not written
+        assert node.heartbeat.seq - seq0 >= 30  # one per evaluation, published or not
+        probe.create_subscription(Float64MultiArray, "gait/phase",
+                                  lambda m: phase.append(m.data[0]), 10000)
+        assert _spin_until(executor, lambda: p_phase.get_subscription_count() >= 1, 20.0)
+        run(20)
+        assert _spin_until(executor, lambda: len(phase) >= 20 and len(js) >= 50, 10.0)
+        assert len(writes) == len(phase) == 20 and len(js) == 50
+        # the phase of ticks 30-49: k / rate_hz of an 8 s cycle at 100 Hz (gait/phase's first
+        # field is the time since the start)
+        assert_allclose(phase, np.arange(30, 50) / 100.0, rtol=0, atol=1e-12)
+    finally:
+        for n in (probe, node):
+            if n is not None:
+                n.destroy_node()
+        rclpy.try_shutdown()
+
+
 def test_loop_node_parameters_services_and_lifecycle(leased_domain):
     rclpy = pytest.importorskip("rclpy")
     from lifecycle_msgs.srv import GetState
