@@ -63,7 +63,7 @@ def make_node(rate_hz: float):
     import rclpy
 
     import bench_nodes
-    from orthosis_ros.commands.bringup import loop_params_file
+    from orthosis_ros.commands.bringup_config import loop_params_file
     tmp = tempfile.mkdtemp(prefix="bench_loop_tick_")
     path = loop_params_file(bench_nodes.PARAMS, bench_nodes.node_overrides(rate_hz, "loop"),
                             os.path.join(tmp, "control_loop.yaml"))
@@ -135,7 +135,7 @@ def start_recorder(node):
     import json
     import subprocess
 
-    from orthosis_ros.commands.bringup import RECORD_TOPICS
+    from orthosis_ros.ros.run_graph import RECORD_TOPICS
     from orthosis_ros.ros.topics import DESIGN_TOPIC
     topics = [t for t in RECORD_TOPICS if t != "/" + DESIGN_TOPIC]
     bag = os.path.join(tempfile.mkdtemp(prefix="bench_loop_tick_"), "bag")

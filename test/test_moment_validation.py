@@ -3,12 +3,16 @@ force plate in test/data (GaitAnalysisToolKit 0.2.0, Apache-2.0; see test/data/R
 which our own bottom-up inverse dynamics is checked by hand and against the moments its
 publisher computed.
 
-What holds is asserted; the issue's targets (knee moment correlation >= 0.85, stance peak
-within +-25 % per kg) are not met by the model on this trial and are asserted as a strict
-expected failure, so a change that meets them shows up. The bottom-up reference meets them
-(knee r 0.997, peak -2 %) and the model does not (knee r 0.20, peak +269 %): the gap is the
-model's prescribed contact, not the data handling (README, "Validation against measured
-walking"; benchmarks/validate_normal_gait.py prints the same figures).
+What holds is asserted; the issue's targets (knee moment correlation >= 0.85 over the cycle,
+stance peak within +-25 % per kg) are not met by the model on this trial and are asserted as a
+strict expected failure, so a change that meets them shows up. The bottom-up reference meets
+them (knee r 0.997, peak -2 %). The model, after this stop's fixes (a C2 spline for imported
+tables, the other leg from the measured thigh's orientation, 15 harmonics), meets the knee
+correlation in the right single support (0.87, from 0.38) and not over the cycle (0.54, peak
++63 %): in double support the load it infers is wrong (its whole-body vertical reaction swings
+over 0.2-1.8 body weights), while our Newton-Euler on the model's own leg motion with the
+measured load gives knee r >= 0.96 in every phase (benchmarks/validate_normal_gait.py; README,
+"Validation against measured walking").
 """
 
 from __future__ import annotations
@@ -47,11 +51,20 @@ def trial():
     return load_lab_trial(TRIAL)
 
 
-@pytest.fixture(scope="module")
-def trial_comparison(trial):
-    data, info = trial_gait_table(trial)
+#: the validation's table options (benchmarks/validate_normal_gait.py: HARMONICS)
+TABLE = {"both_legs": True, "harmonics": 15}
+
+
+def _body_and_gait(trial, **table):
+    data, info = trial_gait_table(trial, **table)
     body = de_leva_body(round(info["height_m"], 2), trial.body_mass_kg, "male")
     gait, _ = gait_from_table(data, where=TRIAL.name)
+    return body, gait
+
+
+@pytest.fixture(scope="module")
+def trial_comparison(trial):
+    body, gait = _body_and_gait(trial, **TABLE)
     return compare_trial(body, trial, load_published_trial_moments(TRIAL_MOMENTS), gait)
 
 
@@ -104,10 +117,42 @@ def test_bottom_up_reproduces_the_published_moments(trial_comparison):
         assert np.abs(b[joint].model_nm_per_kg - b[joint].measured_nm_per_kg).max() < 0.2
 
 
-@pytest.mark.xfail(strict=True, reason="targets not met: the model computes the ground "
-                   "reaction from whole-body accelerations of a body reconstructed by rigid "
-                   "rolling feet from the joint angles (peak COM acceleration ~350 m/s^2 on "
-                   "this trial); knee r = 0.20, stance peak +269 % (README, Validation)")
+def test_the_model_follows_the_knee_in_single_support(trial_comparison):
+    """Right single support (left toe-off to left heel strike), where the stance leg carries
+    the whole body and the model's top-down knee torque needs no load split: the issue's
+    correlation target holds there (0.87; 0.38 with the Akima spline, the hip angle mirrored
+    about the trochanter-to-shoulder line, and 6 harmonics)."""
+    knee = trial_comparison["model"]["knee"]
+    assert knee.correlation_single_support >= 0.85
+    ss = (knee.percent >= 15.0) & (knee.percent <= 50.0)
+    rms = np.sqrt(np.mean((knee.model_nm_per_kg[ss] - knee.measured_nm_per_kg[ss]) ** 2))
+    assert rms < 0.35  # N m/kg (0.31); the swing of the measured curve there is 0.7
+
+
+def test_the_other_leg_mirrors_the_thighs_orientation(trial):
+    """With ``both_legs`` both feet land alike (the gait is one leg mirrored, so they must);
+    mirroring the hip angle about the trunk line, whose trochanter end rides on the femur, lands
+    the left foot 35 mm into the floor and the right one 6 mm (both legs: 20 mm each, the body's
+    leg and foot proportions against the subject's)."""
+    from orthosis_ros.core.rollover import evaluate_rollover
+
+    def landing(**table):
+        body, gait = _body_and_gait(trial, **table)
+        _, info = evaluate_rollover(body, gait, np.array([0.0]))
+        return info.landing_height_m
+
+    one_sided = landing()
+    both = landing(both_legs=True)
+    assert abs(one_sided["left"] - one_sided["right"]) > 0.010
+    assert abs(both["left"] - both["right"]) < 1e-3
+    assert abs(both["left"]) < abs(one_sided["left"])
+
+
+@pytest.mark.xfail(strict=True, reason="targets not met over the cycle: in double support the "
+                   "model infers the load from the whole body's motion, and the mirrored "
+                   "one-leg table's two legs disagree by 35 mm, which the body takes up in "
+                   "0.18 s (vertical reaction 0.2-1.8 body weights); knee r 0.54, stance peak "
+                   "+63 % (README, Validation)")
 def test_issue_targets_on_the_trial(trial_comparison):
     knee = trial_comparison["model"]["knee"]
     assert knee.correlation >= 0.85
@@ -134,9 +179,7 @@ def test_a_normalised_moment_table_gives_the_trials_comparison(trial, trial_comp
     path.write_text("# the trial's mean published moments\npercent," + ",".join(cols) + "\n"
                     + "".join(f"{p:g}," + ",".join(repr(float(v[i])) for v in cols.values())
                               + "\n" for i, p in enumerate(pct)))
-    data, info = trial_gait_table(trial)
-    body = de_leva_body(round(info["height_m"], 2), trial.body_mass_kg, "male")
-    gait, _ = gait_from_table(data, where=TRIAL.name)
+    body, gait = _body_and_gait(trial, **TABLE)
     got = compare_moments(body, gait, load_measured_moments(path))
     for joint in MEASURED_COLUMNS:
         ref = trial_comparison["model"][joint]
@@ -146,3 +189,98 @@ def test_a_normalised_moment_table_gives_the_trials_comparison(trial, trial_comp
                                    rtol=1e-12, atol=1e-12)
         assert got[joint].correlation == pytest.approx(ref.correlation, rel=1e-12)
         assert got[joint].stance_peak_error == pytest.approx(ref.stance_peak_error, rel=1e-12)
+
+
+def test_model_leg_with_measured_load_matches_rnea(trial):
+    """The diagnosis that the model's leg motion is right and its inferred load is not
+    (``model_leg_with_measured_load``) against Pinocchio: the model's right leg as a tree on a
+    planar base at the hip (thigh, then shank, foot, toe), moving as the model's kinematics
+    say, the plate's load applied to the foot as an external force at the centre of pressure
+    the function reports; ``pin.rnea``'s knee and ankle torques and the base's moment about the
+    hip are the three moments, 1e-9 relative, at every 2 % of the cycle (stance and swing)."""
+    import pinocchio as pin
+
+    from orthosis_ros.core.body import SEGMENTS
+    from orthosis_ros.core.kinematics import forward_kinematics
+    from orthosis_ros.core.moment_validation import model_leg_with_measured_load
+    from orthosis_ros.core.rollover import evaluate_rollover
+    from test_dynamics_pinocchio import OUT_OF_PLANE_INERTIA_KG_M2, planar_base_state
+
+    body, gait = _body_and_gait(trial, **TABLE)
+    pct = np.linspace(0.0, 100.0, 51)
+    got = model_leg_with_measured_load(body, gait, trial, pct)
+    assert np.abs(got.force_n[:, 1]).max() > 600.0 and (got.force_n[:, 1] == 0.0).sum() > 10
+    g, _ = evaluate_rollover(body, gait, pct / 100 * gait.cycle_time_s)
+    kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
+
+    model = pin.Model()
+    model.gravity = pin.Motion(np.array([0.0, -body.gravity_m_s2, 0.0]), np.zeros(3))
+
+    def inertia(kind: str, com_x: float) -> pin.Inertia:
+        p = body.segment(kind)
+        rot = np.diag([OUT_OF_PLANE_INERTIA_KG_M2, OUT_OF_PLANE_INERTIA_KG_M2, p.inertia_kg_m2])
+        return pin.Inertia(p.mass_kg, np.array([com_x, 0.0, 0.0]), rot)
+
+    # frames: thigh at the hip, shank at the knee, foot at the ankle, toe at the MTP joint, each
+    # with x along its segment's axis (see core.kinematics)
+    lt, ls, lf = body.thigh.length_m, body.shank.length_m, body.foot.length_m
+    base = model.addJoint(0, pin.JointModelPlanar(), pin.SE3.Identity(), "hip")
+    model.appendBodyToJoint(base, inertia("thigh", body.thigh.com_m - lt), pin.SE3.Identity())
+    ids = {}
+    parent = base
+    for name, offset, kind, com_x in (("knee", -lt, "shank", body.shank.com_m - ls),
+                                      ("ankle", -ls, "foot", body.foot.com_m),
+                                      ("mtp", lf, "toe", body.toe.com_m)):
+        jid = model.addJoint(parent, pin.JointModelRZ(),
+                             pin.SE3(np.eye(3), np.array([offset, 0.0, 0.0])), name)
+        model.appendBodyToJoint(jid, inertia(kind, com_x), pin.SE3.Identity())
+        ids[name] = jid
+        parent = jid
+    data = model.createData()
+    seg = [SEGMENTS.index(f"right_{k}") for k in ("thigh", "shank", "foot", "toe")]
+    ref = np.empty((pct.size, 3))
+    for k in range(pct.size):
+        th, w, al = kin.theta[k, seg], kin.omega[k, seg], kin.alpha[k, seg]
+        bq, bv, ba = planar_base_state(kin.points["hip"][k], kin.velocities["hip"][k],
+                                       kin.accelerations["hip"][k], th[0], w[0], al[0])
+        q = np.concatenate([bq, np.diff(th)])
+        v = np.concatenate([bv, np.diff(w)])
+        a = np.concatenate([ba, np.diff(al)])
+        pin.forwardKinematics(model, data, q)
+        f, c = got.force_n[k], got.cop_m[k]
+        world = pin.Force(np.array([f[0], f[1], 0.0]),
+                          np.array([0.0, 0.0, c[0] * f[1] - c[1] * f[0]]))
+        fext = [pin.Force.Zero() for _ in range(model.njoints)]
+        fext[ids["ankle"]] = data.oMi[ids["ankle"]].actInv(world)
+        tau = pin.rnea(model, data, q, v, a, fext)
+        # the base's moment about the hip is what the HAT applies to the thigh (CCW: flexor);
+        # the knee's is the thigh's on the shank (extensor), the ankle's the shank's on the foot
+        ref[k] = [-tau[2], tau[3], -tau[4]]
+    ref /= body.total_mass_kg
+    for col, joint in enumerate(("hip", "knee", "ankle")):
+        scale = np.abs(ref[:, col]).max()
+        np.testing.assert_allclose(got.moments_nm_per_kg[joint], ref[:, col], rtol=0,
+                                   atol=1e-9 * scale)
+
+
+def test_the_models_leg_motion_carries_the_measured_moments(trial, trial_comparison):
+    """Where the gap is: with the measured load on the model's own right leg, the knee moment
+    follows the published one in every phase (r >= 0.95: 1.00, 1.00, 0.96, 0.98), the model's
+    own in single support and swing (0.87, 0.94; the double supports, 0.30 and 0.69, are the
+    strict xfail's)."""
+    from orthosis_ros.core.moment_validation import model_leg_with_measured_load
+
+    body, gait = _body_and_gait(trial, **TABLE)
+    knee = trial_comparison["model"]["knee"]
+    probe = model_leg_with_measured_load(body, gait, trial, knee.percent).moments_nm_per_kg
+    ev = {k: 100 * float(v) for k, v in gait.events.items()}
+    spans = {"double 1": (0.0, ev["left_toe_off"]),
+             "single": (ev["left_toe_off"], ev["left_heel_strike"]),
+             "double 2": (ev["left_heel_strike"], ev["right_toe_off"]),
+             "swing": (ev["right_toe_off"], 100.0)}
+    model_r = {}
+    for name, (lo, hi) in spans.items():
+        m = (knee.percent >= lo - 1e-9) & (knee.percent <= hi + 1e-9)
+        assert np.corrcoef(probe["knee"][m], knee.measured_nm_per_kg[m])[0, 1] >= 0.95, name
+        model_r[name] = np.corrcoef(knee.model_nm_per_kg[m], knee.measured_nm_per_kg[m])[0, 1]
+    assert model_r["single"] >= 0.85 and model_r["swing"] >= 0.9

@@ -51,7 +51,7 @@ def test_sample_bag_has_todays_topics():
     """The bag was recorded with the current topic names and types (re-record it when
     RECORD_TOPICS changes): every recorded topic is declared, every per-tick one has data, the
     motor currents are in motor_states and the joint states carry only the knees."""
-    from orthosis_ros.commands.bringup import RECORD_TOPICS, RECORDED_INPUTS
+    from orthosis_ros.ros.run_graph import RECORD_TOPICS, RECORDED_INPUTS
     from orthosis_ros.ros.msg_conv import KNEE_NAMES, MOTOR_NAMES
 
     reader = bag.BagReader(SAMPLE)
@@ -83,8 +83,9 @@ def test_replayed_sample_reproduces_recorded_commands(monkeypatch, tmp_path, lea
         p.update({f'{k}_file': files[k] for k in keys})
         # the sample was recorded before the nodes carried the orthosis's own mass (its run
         # configuration names no device file, and its torques are the bare body's): replayed
-        # as it ran. (Bags do not record the device file yet: a known gap, see issue 10.)
-        p.setdefault('device_file', 'none')
+        # as it ran. Bags record the device now; one that does not says so (RunConfig)
+        assert not config.device_recorded and files['device'] == 'none'
+        p.setdefault('device_file', files['device'])
         return [Parameter(k, value=v) for k, v in p.items()]
 
     rclpy.init()
