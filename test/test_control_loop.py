@@ -111,6 +111,45 @@ def test_observation_ring_keeps_order_counts_overwritten_and_decimated():
     assert ring.head == 21 and ring.tail == 21
 
 
+def test_heartbeat_bytes_are_rclpys_serialisation_of_the_message_in_every_state():
+    """The observation publisher's safety/state bytes (laid out once per state, the sequence
+    joined in) against rclpy's serialisation of the same DiagnosticStatus: every level, with
+    and without reasons and latch, reset counts and sequences of 1 to 4 digits."""
+    from orthosis_ros.ros.cdr import serialize_cdr
+    from orthosis_ros.ros.heartbeat import HeartbeatWriter, parse_heartbeat
+    fast, ref = HeartbeatWriter("run-7"), HeartbeatWriter("run-7")
+    states = [(level, reasons, latched, resets) for level in range(4)
+              for reasons in ((), ("dbm_warn",), ("loop_overrun", "stale_input"))
+              for latched in (False, True) for resets in (0, 3, 12345)]
+    n = 0
+    for state in states * 15:
+        assert fast.write_cdr(*state) == serialize_cdr(ref.write(*state)), (state, fast.seq)
+        n += 1
+    assert fast.seq == ref.seq == n > 1000  # sequences of four digits were joined in
+    hb = parse_heartbeat(ref.msg)
+    assert (hb.seq, hb.level, hb.token) == (n, states[-1][0], "run-7")
+
+
+def test_a_latched_stop_escalates_only_after_escalate_after_evaluations_running():
+    """The safety logic's persistence count: clean evaluations between stops (the no-condition
+    evaluation's short path) restart it; ``escalate_after`` stops in a row de-energise."""
+    logic = SafetyLogic(SafetyLimits(escalate_after=50))
+    assert logic.update(set(), 0.0) == SafetyLevel.OK
+    for _ in range(3):  # the short path from the second clean evaluation on
+        assert logic.update(set(), 0.0) == SafetyLevel.OK and logic._stop_count == 0
+    assert logic.update({"stale_input"}, 1.0) == SafetyLevel.STOP_ASSIST  # latched, count 1
+    for _ in range(48):
+        logic.update({"stale_input"}, 1.0)
+    assert logic._stop_count == 49 and logic.latched == SafetyLevel.STOP_ASSIST
+    for _ in range(2):  # clean: the latch holds, the count restarts
+        assert logic.update(set(), 2.0) == SafetyLevel.STOP_ASSIST and logic._stop_count == 0
+    for _ in range(49):
+        assert logic.update({"stale_input"}, 3.0) == SafetyLevel.STOP_ASSIST
+    assert logic.update({"stale_input"}, 3.0) == SafetyLevel.DE_ENERGISE  # the 50th running
+    assert logic.latched_reasons == ("stale_input", "persistent_stop")
+    assert logic.update(set(), 4.0) == SafetyLevel.DE_ENERGISE  # latched: no clean path out
+
+
 # --- gait clock ------------------------------------------------------------------------------
 
 def test_gait_clock_ticks_are_the_core_gait_on_the_grid_and_obey_start_stop_pause():
@@ -606,6 +645,64 @@ def _spin_until(executor, pred, timeout_s):
         if pred():
             return True
     return pred()
+
+
+def test_loop_node_skips_topics_nobody_subscribes_to_and_sends_every_row_once_one_does(
+        leased_domain):
+    """The observation publisher serialises and publishes only topics with a subscription
+    matched: with a foreign node subscribed to joint_states only, no gait/phase message is
+    written; once it also subscribes to gait/phase, every later tick's phase arrives, and
+    joint_states never missed a tick. The heartbeat's sequence still counts every evaluation.
+    The loop is stepped by hand (the node configured, its thread not started)."""
+    rclpy = pytest.importorskip("rclpy")
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from orthosis_ros.nodes.control_loop import ControlLoopNode
+    rclpy.init()
+    executor = SingleThreadedExecutor()
+    node = probe = None
+    try:
+        node = ControlLoopNode(parameter_overrides=[Parameter("autostart", value=False)])
+        node.trigger_configure()
+        probe = rclpy.create_node("loop_skip_probe")
+        executor.add_node(probe)
+        js, phase = [], []
+        probe.create_subscription(JointState, "joint_states", lambda m: js.append(m), 10000)
+        p_phase, p_js = node.pubs[1], node.pubs[5]
+        assert _spin_until(executor, lambda: p_js.get_subscription_count() >= 1, 20.0)
+        writes = []
+        inner = node.phase_writer.write
+        node.phase_writer.write = lambda *a: writes.append(1) or inner(*a)
+        loop, ring = node.loop, node.ring
+        loop.clock.start()
+
+        def run(n):
+            for _ in range(n):
+                assert loop.step(time.time_ns())
+            while ring.head > ring.tail:
+                node.publish()
+        seq0 = node.heartbeat.seq
+        run(30)
+        assert _spin_until(executor, lambda: len(js) >= 30, 10.0) and len(js) == 30
+        assert p_phase.get_subscription_count() == 0 and writes == []  # nobody: not written
+        assert node.heartbeat.seq - seq0 >= 30  # one per evaluation, published or not
+        probe.create_subscription(Float64MultiArray, "gait/phase",
+                                  lambda m: phase.append(m.data[0]), 10000)
+        assert _spin_until(executor, lambda: p_phase.get_subscription_count() >= 1, 20.0)
+        run(20)
+        assert _spin_until(executor, lambda: len(phase) >= 20 and len(js) >= 50, 10.0)
+        assert len(writes) == len(phase) == 20 and len(js) == 50
+        # the phase of ticks 30-49: k / rate_hz of an 8 s cycle at 100 Hz (gait/phase's first
+        # field is the time since the start)
+        assert_allclose(phase, np.arange(30, 50) / 100.0, rtol=0, atol=1e-12)
+    finally:
+        for n in (probe, node):
+            if n is not None:
+                n.destroy_node()
+        rclpy.try_shutdown()
 
 
 def test_loop_node_parameters_services_and_lifecycle(leased_domain):

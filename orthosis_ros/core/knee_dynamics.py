@@ -191,11 +191,15 @@ class MeasuredKneeDynamics:
                                      np.zeros((table.q.shape[0], 2)))
             patches = default_patches(body, rel, table.stance_right)
         self._couple = {}
+        # once: a GaitSamples computes these from its contact labels at each access (read per
+        # row, that made this constructor O(n^2): 5.9 s at 2 kHz)
+        stance = np.asarray(table.stance_right, dtype=bool)
+        doubles = np.asarray(table.double_support, dtype=bool)
         for k in range(table.q.shape[0]):
-            double = bool(table.double_support[k])
+            double = bool(doubles[k])
             smooth = double and share is not None
             if smooth:
-                right = bool(table.stance_right[k])
+                right = bool(stance[k])
                 sgn_rear = build_chain(body, "right" if right else "left").sign[KNEE_INDEX]
                 sgn_front = build_chain(body, "left" if right else "right").sign[KNEE_INDEX]
                 rear_col = 0 if right else 1
@@ -205,7 +209,7 @@ class MeasuredKneeDynamics:
                     self._trees[right][1])
                 self._couple[k] = (float(share[k]), patches[k], signs, world)
             kind = "front" if front_rows[k] else ("smooth" if smooth else double)
-            L, c0, wI, S, D, tree, lift = self._cases[(bool(table.stance_right[k]), kind)]
+            L, c0, wI, S, D, tree, lift = self._cases[(bool(stance[k]), kind)]
             if base is not None or front_rows[k]:
                 c0 = c0 + lift @ b_lin[k]
             if smooth:
