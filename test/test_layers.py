@@ -168,8 +168,9 @@ LONG_MODULES: dict[str, str] = {
                              "observation topics); held by another branch this session",
     "control/phase.py": "PENDING A SPLIT: four phase estimators in one module; held by "
                         "another branch this session",
-    "sim/wearer.py": "PENDING the lead's judgement (604 lines, about 600): held by another "
-                     "branch this session",
+    "sim/wearer.py": "PENDING A SPLIT: not one idea (the cadence schedule and its parser, the "
+                     "sensors and contact switches, the wearer's integration, WearerPlant); "
+                     "held by another branch this session",
 }
 
 

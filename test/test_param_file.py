@@ -150,7 +150,7 @@ def test_device_file_none_passes_in_every_node(tmp_path):
     (core.device.NO_DEVICE); the params file check once refused it as a missing file."""
     path = _controller(tmp_path, **{f'{n}.device_file': 'none'
                                     for n in ('dynamics', 'safety_monitor', 'sim_driver')})
-    values = bringup.check_configuration(str(path), {})
+    values = bringup_config.check_configuration(str(path), {})
     assert {values[n]['device_file'] for n in ('dynamics', 'safety_monitor',
                                                 'sim_driver')} == {'none'}
 

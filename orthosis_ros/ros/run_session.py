@@ -17,8 +17,8 @@ from . import topics
 from .run_graph import NODE_MODULES, PIPELINE, loop_required, required_matches, unmatched, \
     with_namespace, without_namespace
 
-__all__ = ["GRAPH_SETTLE_S", "EXECUTORS", "make_executor", "spin_once", "wait_connected", "exited", "start_gait",
-           "drain", "tear_down", "stop_process_groups"]
+__all__ = ["GRAPH_SETTLE_S", "EXECUTORS", "make_executor", "spin_once", "wait_connected",
+           "exited", "start_gait", "drain", "tear_down", "stop_process_groups"]
 
 EXECUTORS = ("events", "single")
 
