@@ -163,14 +163,7 @@ LONG_MODULES: dict[str, str] = {
     "ros/param_file.py": "one idea: a ros2 params file read as rcl reads it and checked "
                          "against the nodes' tables before anything starts",
     "nodes/sim_driver.py": "PENDING A SPLIT: not one idea (lifecycle shell, plant stepping, "
-                           "wearer, faults); held by another branch this session",
-    "nodes/control_loop.py": "PENDING A SPLIT: not one idea (node shell, parameter mapping, "
-                             "observation topics); held by another branch this session",
-    "control/phase.py": "PENDING A SPLIT: four phase estimators in one module; held by "
-                        "another branch this session",
-    "sim/wearer.py": "PENDING A SPLIT: not one idea (the cadence schedule and its parser, the "
-                     "sensors and contact switches, the wearer's integration, WearerPlant); "
-                     "held by another branch this session",
+                           "wearer, faults); the fail-safe branch (issue 15) still edits it",
 }
 
 
