@@ -20,10 +20,13 @@ from typing import Any, Callable, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from ..core.body import BodyModel
+from ..core.gait import GaitSpec, evaluate_gait
+from ..core.knee_dynamics import MeasuredKneeDynamics
 from ..core.reference import KNEE_INDEX, ReferenceTable, pinion_columns
 from .driver_guard import DriverGuard, GuardConfig, GuardMode
 
-__all__ = ["Measurement", "Drive", "guard_config", "STALE_REASONS"]
+__all__ = ["Measurement", "Drive", "guard_config", "knee_model", "STALE_REASONS"]
 
 #: the guard's reasons that ``driver/status`` reports as ``watchdog_tripped``
 STALE_REASONS = ("stale_command", "stale_reference")
@@ -37,7 +40,34 @@ def guard_config(p) -> GuardConfig:
         torque_constant_nm_per_a=p["torque_constant_nm_per_a"],
         stale_periods=p["stale_periods"], hold_kp_nm_per_rad=p["hold_kp_nm_per_rad"],
         hold_kd_nm_s_per_rad=p["hold_kd_nm_s_per_rad"], ramp_s=p["hold_ramp_s"],
-        reset_holdoff_s=p["reset_holdoff_s"])
+        reset_holdoff_s=p["reset_holdoff_s"],
+        residual_bound_nm=p.get("residual_bound_nm", GuardConfig.residual_bound_nm),
+        residual_steps=p.get("residual_steps", GuardConfig.residual_steps),
+        residual_cutoff_hz=p.get("residual_cutoff_hz", GuardConfig.residual_cutoff_hz),
+        residual_settle_s=p.get("residual_settle_s", GuardConfig.residual_settle_s))
+
+
+def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
+               dynamics: MeasuredKneeDynamics | None = None):
+    """The driver's model of the knees for the motion-against-torque check
+    (:class:`orthosis_ros.control.driver_guard.TorqueResidual`): ``rows(k, q, qd)`` gives the
+    knees' rows ``A`` (2, 2), ``c`` (2,) of the equations of motion at tick ``k`` of
+    ``table``'s grid with the measured knees (the other joints on the reference gait, as
+    ``gait/reference`` carries it: :class:`orthosis_ros.core.knee_dynamics.MeasuredKneeDynamics`)
+    and which knees they judge: both in single support, the rear one in double support (the
+    front knee's torque goes into the loop through both feet). ``dynamics``: those rows
+    already folded on the same samples (the simulated plant's, which has them: folding costs
+    ~0.3 ms a tick at start-up)."""
+    ref = evaluate_gait(gait, table.t_s)
+    dyn = MeasuredKneeDynamics(body, ref) if dynamics is None else dynamics
+    both, rear_r, rear_l = (True, True), (True, False), (False, True)
+    judged = [both if not d else rear_r if sr else rear_l
+              for d, sr in zip(ref.double_support.tolist(), ref.stance_right.tolist())]
+
+    def rows(k: int, q, qd):
+        A, c = dyn.knee_rows(k, q, qd)
+        return A, c, judged[k]
+    return rows
 
 
 class Measurement(NamedTuple):
@@ -85,6 +115,11 @@ class Drive:
         self.out = None  # the guard's last output
         self.enc = None  # what the encoders read after the last step (q, qd)
 
+    def _rate(self, qd) -> NDArray:
+        """The encoders' knee rates (the sensors' faults on them, when they have any)."""
+        rate = getattr(self.sensors, "read_rate", None)
+        return np.array(qd, dtype=float) if rate is None else rate(qd)
+
     def table_for(self, mechanism) -> ReferenceTable:
         """The drive's table with the transmission of ``mechanism`` (a four-bar design); only
         the pinion columns change. ValueError if it does not assemble over the whole cycle."""
@@ -127,10 +162,10 @@ class Drive:
         ratio = tb.dknee_dpinion[k]
         plant = self.plant
         if self.enc is None:  # the encoders' first reading
-            self.enc = (self.sensors.read(plant.q), np.array(plant.qd, dtype=float))
+            self.enc = (self.sensors.read(plant.q), self._rate(plant.qd))
         q, qd = self.enc
         double = tb.double_support is not None and bool(tb.double_support[k])
-        out = self.guard.step(now_s, q, qd, ratio, double, tb.qd[k, KNEE_INDEX])
+        out = self.guard.step(now_s, q, qd, ratio, double, tb.qd[k, KNEE_INDEX], tick=k)
         self.out = out
         device = np.array(out.knee_torque_nm)
         pinion = np.array(out.pinion_torque_nm)
@@ -138,14 +173,17 @@ class Drive:
         if sat > 0:  # a weak drive: less, never more
             pinion = np.clip(pinion, -sat, sat)
             device = np.where(np.asarray(out.knee_cap_nm) > 0.0, pinion / ratio, 0.0)
-        plant.step(t_cycle_s, dt, device)
+        # a transmission that delivers only a fraction of the torque it reports
+        delivered = device * p.get("fault_torque_delivery", 1.0)
+        plant.step(t_cycle_s, dt, delivered)
         current = pinion / p["torque_constant_nm_per_a"] + p.get("fault_current_offset_a", 0.0)
         self.winding_c = self.thermal(self.winding_c, pinion, dt)
         self.guard.measured(now_s, current, self.winding_c)
         q = self.sensors.read(plant.q)
-        qd = np.array(plant.qd, dtype=float)
+        qd = self._rate(plant.qd)
+        self.guard.observe(now_s, qd, getattr(plant, "last_dt_s", dt))
         self.enc = (q, qd)
         self.device_nm, self.pinion_nm, self.current_a = device, pinion, current
-        self.patient_nm = plant.applied_torque_nm - device
+        self.patient_nm = plant.applied_torque_nm - delivered
         m = Measurement(stamp_ns, q, qd, device, current)
         return self.sensors.send(now_s, m if payload is None else payload(m))

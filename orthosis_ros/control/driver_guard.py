@@ -32,11 +32,23 @@ reads a clock). What it enforces:
     ``tau = s (Kp (q_hold - q) - Kd q')`` within the limits; the scale ``s`` ramps from 1 to
     0 over ``ramp_s`` while the wearer is in double support (paused in single support), then
     ``RELEASED`` (zero torque);
-  - faults of the actuator itself (over-current, encoder non-finite or stuck, winding
-    over-temperature, the monitor's DE_ENERGISE for such a reason), or a hold that is
+  - faults of the actuator itself (over-current, encoder non-finite or stuck, measured motion
+    inconsistent with the applied torque, winding over-temperature, the monitor's DE_ENERGISE for such a reason), or a hold that is
     impossible (no valid angle to hold): ``OFF`` at once (zero torque);
   - the end of the gait (:meth:`finish`) is a state, not a fault: the same hold and ramp to
     zero torque, nothing latched.
+
+* **Motion against torque** (:class:`TorqueResidual`, with a model of the knee rows given at
+  construction): a discrete generalized-momentum residual (De Luca's observer) of each knee
+  the model can judge, ``r = what the measured motion says the knee received - what the
+  driver applied``; ``|r|`` over ``residual_bound_nm`` for ``residual_steps`` steps running
+  trips ``torque_residual``, an actuator fault (a stuck, offset or slipping encoder, or a
+  transmission whose torque does not reach the knee). The wearer's own muscle torque is in
+  ``r`` too: the bound is set above what normal walking gives (the README's measurement), and
+  the check is armed only once the guard has assisted for ``residual_settle_s`` running (in
+  a hold the wearer's torque against it, on a limp knee the wearer's whole load, and for
+  seconds after either their torque pulling the knee back onto their path, are not bounded by
+  that measurement).
 
 Before its first valid heartbeat the guard applies nothing (``STANDBY``).
 """
@@ -47,7 +59,8 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
-__all__ = ["GuardMode", "GuardConfig", "GuardOutput", "DriverGuard", "ACTUATOR_FAULTS",
+__all__ = ["GuardMode", "GuardConfig", "GuardOutput", "DriverGuard", "TorqueResidual",
+           "ACTUATOR_FAULTS",
            "MONITOR_ACTUATOR_REASONS", "stale_limit_s", "LEVEL_OK", "LEVEL_WARN",
            "LEVEL_STOP_ASSIST", "LEVEL_DE_ENERGISE"]
 
@@ -67,7 +80,7 @@ class GuardMode(IntEnum):
 
 #: the guard's own faults that de-energise at once (the actuator itself)
 ACTUATOR_FAULTS = frozenset({"over_current", "encoder_non_finite", "encoder_stuck",
-                             "over_temperature"})
+                             "over_temperature", "torque_residual"})
 #: monitor reasons that mean the actuator (or its sensing) is faulty: DE_ENERGISE at once
 #: monitor stops that hold only while their condition does (control.safety.UNLATCHED): the
 #: driver holds the knee then and assists again when they clear, latching nothing
@@ -111,22 +124,36 @@ class GuardConfig:
     stuck_reference_speed_rad_s: float = 0.2
     winding_limit_c: float = 120.0
     reset_holdoff_s: float = 1.0
+    #: the motion-against-torque check (:class:`TorqueResidual`): trips when the residual's
+    #: magnitude is over the bound (N m) for this many steps running; the observer's gain is a
+    #: first-order cut-off (Hz). See the README for how the bound was measured.
+    residual_bound_nm: float = 80.0
+    residual_steps: int = 3
+    residual_cutoff_hz: float = 40.0
+    #: ... judged only after this long of assist running (s): after a hold or a stop the
+    #: wearer's knee is off their own path and their torque pulls it back for seconds
+    residual_settle_s: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "knee_torque_limit_nm", "pinion_torque_limit_nm",
                      "current_limit_a", "torque_constant_nm_per_a", "ramp_s",
-                     "stale_floor_s", "winding_limit_c"):
+                     "stale_floor_s", "winding_limit_c", "residual_bound_nm",
+                     "residual_cutoff_hz"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"GuardConfig.{name} must be finite and > 0, got {v!r}")
         if not 0.0 < self.current_margin <= 1.0:
             raise ValueError(f"GuardConfig.current_margin must be in (0, 1], got "
                              f"{self.current_margin!r}")
-        for name in ("hold_kp_nm_per_rad", "hold_kd_nm_s_per_rad", "reset_holdoff_s"):
+        for name in ("hold_kp_nm_per_rad", "hold_kd_nm_s_per_rad", "reset_holdoff_s",
+                     "residual_settle_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"GuardConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if self.stale_periods < 1 or self.stuck_steps < 2:
             raise ValueError("GuardConfig.stale_periods must be >= 1 and stuck_steps >= 2")
+        if not (isinstance(self.residual_steps, int) and self.residual_steps >= 1):
+            raise ValueError(f"GuardConfig.residual_steps must be an int >= 1, got "
+                             f"{self.residual_steps!r}")
 
     @property
     def stale_s(self) -> float:
@@ -152,6 +179,105 @@ class GuardOutput:
     knee_cap_nm: tuple[float, float]  # the knee torque limit in force (through the ratio)
 
 
+class TorqueResidual:
+    """Measured knee motion against the applied torque: a discrete generalized-momentum
+    residual per knee (the observer of De Luca and Mattone, on the knees' rows).
+
+    The model is the knees' rows of the equations of motion at tick ``k`` (the other joints on
+    the reference), ``A q''_K = tau_applied + tau_ext - c``: ``rows(k, q, qd)`` gives ``A``
+    (2, 2), ``c`` (2,) at the measured knees and which knees the rows judge (in double support
+    only the rear knee: the front one's torque goes into the loop through both feet). With
+    ``A`` and ``c`` held over the step from the state at its start (as the driver's period),
+    the generalized momentum ``p = A q'`` changes by
+    ``A (q'_1 - q'_0) = dt (tau_applied - c + tau_ext)``; the residual
+
+        r_1 = r_0 + a (d - r_0),   d = A (q'_1 - q'_0) / dt + c - tau_applied,
+        a = 1 - exp(-2 pi f_c dt)
+
+    is the discrete form of De Luca's ``r' = K (tau_ext - r)``: ``r`` follows ``tau_ext``,
+    everything the knee received that the driver did not apply (the wearer's muscles, model
+    error, a fault), through a first-order lag of cut-off ``f_c``, from the measured rate
+    without differentiating the angle. ``r`` in N m (2,); NaN for a knee not judged.
+
+    Also kept: a histogram of ``|r|`` (0.25 N m bins to 1000 N m) for the distribution the
+    bound is set from (:meth:`quantiles`).
+    """
+
+    BIN_NM = 0.25
+    N_BINS = 4000
+
+    def __init__(self, rows, cutoff_hz: float) -> None:
+        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
+            raise ValueError(f"cutoff_hz must be finite and > 0, got {cutoff_hz!r}")
+        self.rows, self.cutoff_hz = rows, float(cutoff_hz)
+        self.r = [0.0, 0.0]
+        self.judged = (False, False)
+        self._pending = None  # (A, c, observed, tau, qd) of the step in progress
+        self.hist = [0] * self.N_BINS
+        self.n = 0
+        self.max_abs_nm = 0.0
+
+    def clear(self) -> None:
+        """Forget the filter state and the step in progress (a reset, a restart)."""
+        self.r, self.judged, self._pending = [0.0, 0.0], (False, False), None
+
+    def begin(self, k: int, q, qd, tau_applied) -> None:
+        """A step from the measured state ``q`` (rad), ``qd`` (rad/s) at tick ``k`` under the
+        knee torques ``tau_applied`` (N m), each (2,)."""
+        A, c, observed = self.rows(k, q, qd)
+        (a00, a01), (a10, a11) = (float(x) for x in A[0]), (float(x) for x in A[1])
+        self._pending = ((a00, a01, a10, a11), (float(c[0]), float(c[1])),
+                         (bool(observed[0]), bool(observed[1])),
+                         (float(tau_applied[0]), float(tau_applied[1])),
+                         (float(qd[0]), float(qd[1])))
+
+    def end(self, qd, dt_s: float):
+        """The step is done: ``qd`` (2,) rad/s measured after ``dt_s`` (s). Returns the
+        residual (2,) N m, NaN for a knee not judged, or None without a step begun."""
+        if self._pending is None or not (math.isfinite(dt_s) and dt_s > 0):
+            self._pending = None
+            return None
+        (a00, a01, a10, a11), (c0, c1), obs, (t0, t1), (v0, v1) = self._pending
+        self._pending = None
+        w0, w1 = float(qd[0]), float(qd[1])
+        if not (math.isfinite(w0) and math.isfinite(w1)):
+            return None
+        x0, x1 = (w0 - v0) / dt_s, (w1 - v1) / dt_s
+        if obs[0] and obs[1]:  # single support: the coupled rows
+            d = (a00 * x0 + a01 * x1 + c0 - t0, a10 * x0 + a11 * x1 + c1 - t1)
+        else:  # one knee's own row (the other is held by the loop)
+            d = (a00 * x0 + c0 - t0, a11 * x1 + c1 - t1)
+        a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt_s)
+        out = []
+        for i in (0, 1):
+            if not obs[i]:
+                self.r[i] = 0.0  # judged again from its next single-support step
+                out.append(math.nan)
+                continue
+            self.r[i] += a * (d[i] - self.r[i])  # from 0 when judged again
+            m = abs(self.r[i])
+            self.hist[min(int(m / self.BIN_NM), self.N_BINS - 1)] += 1
+            self.n += 1
+            self.max_abs_nm = max(self.max_abs_nm, m)
+            out.append(self.r[i])
+        self.judged = obs
+        return out
+
+    def quantiles(self, ps=(0.5, 0.99, 0.999)) -> list[float]:
+        """Quantiles of ``|r|`` (N m, the bins' upper edges) over every judged knee-step."""
+        out = []
+        for p in ps:
+            need, acc = p * self.n, 0
+            for i, h in enumerate(self.hist):
+                acc += h
+                if acc >= need and self.n:
+                    out.append((i + 1) * self.BIN_NM)
+                    break
+            else:
+                out.append(math.nan)
+        return out
+
+
 class DriverGuard:
     """Per-period safety logic of a knee driver; see the module notes.
 
@@ -161,8 +287,14 @@ class DriverGuard:
     :meth:`measured` with what the drive measured.
     """
 
-    def __init__(self, config: GuardConfig | None = None) -> None:
+    def __init__(self, config: GuardConfig | None = None, rows=None) -> None:
         self.config = config or GuardConfig()
+        #: the motion-against-torque check, with the knees' rows ``rows(k, q, qd)`` (see
+        #: :class:`TorqueResidual`); None without a model
+        self.residual = None if rows is None else TorqueResidual(
+            rows, self.config.residual_cutoff_hz)
+        self._res_over = 0
+        self._assist_since: float | None = None  # when the present run of ASSIST began
         self.latched: dict[str, bool] = {}  # reason -> de-energises at once
         self.detail: dict[str, str] = {}  # reason -> what was seen (writer names, ages)
         self.active: set[str] = set()  # the guard's own conditions seen since the last step
@@ -297,6 +429,25 @@ class DriverGuard:
             self.trip(now_s, "over_temperature", True,
                       f"winding at {max(winding_c):.1f} C")
 
+    def observe(self, now_s: float, qd, dt_s: float) -> None:
+        """The knee rates (2,) rad/s the encoders measured after a step of ``dt_s`` (s): the
+        motion against the torque applied in it (:class:`TorqueResidual`). Over
+        ``residual_bound_nm`` for ``residual_steps`` steps running trips ``torque_residual``
+        (an actuator fault: de-energise at once)."""
+        res = self.residual
+        r = None if res is None else res.end(qd, dt_s)
+        if r is None:
+            return
+        cfg = self.config
+        over = any(math.isfinite(x) and abs(x) > cfg.residual_bound_nm for x in r)
+        self._res_over = self._res_over + 1 if over else 0
+        if self._res_over >= cfg.residual_steps:
+            shown = ", ".join("-" if not math.isfinite(x) else f"{x:+.1f}" for x in r)
+            self.trip(now_s, "torque_residual", True,
+                      f"measured motion inconsistent with the applied torque: residual "
+                      f"{shown} N m over the {cfg.residual_bound_nm:g} N m bound for "
+                      f"{self._res_over} steps")
+
     # output ----------------------------------------------------------------------------------
     def _encoder(self, now_s, q, reference_qd) -> bool:
         """False (and a trip) on a non-finite or stuck encoder."""
@@ -328,13 +479,14 @@ class DriverGuard:
         return GuardMode.ASSIST
 
     def step(self, now_s: float, q, qd, ratio, double_support: bool,
-             reference_qd=None) -> GuardOutput:
+             reference_qd=None, tick: int | None = None) -> GuardOutput:
         """The torque to apply this period.
 
         ``q``, ``qd``: the encoder's knee angles (rad) and rates (rad/s), (2,); ``ratio``: the
         present d knee / d pinion of each knee; ``double_support``: the wearer stands on both
         feet (the hold's ramp runs only then); ``reference_qd``: the reference knee rates, for
-        the stuck-encoder check.
+        the stuck-encoder check; ``tick``: the row of the model (the table's tick) for the
+        motion-against-torque check (:meth:`observe` after the step; None: not judged).
         """
         self.watchdog(now_s)
         encoder_ok = self._encoder(now_s, q, reference_qd)
@@ -377,6 +529,22 @@ class DriverGuard:
                      for t, c in zip(tau, caps))
         pinion = tuple(k * float(r) if c > 0 else 0.0 for k, r, c in zip(knee, ratio, caps))
         current = tuple(p / cfg.torque_constant_nm_per_a for p in pinion)
+        if self.residual is not None:
+            # judged while assisting only, and once assist has run ``residual_settle_s``:
+            # holding, released or off, the wearer's torque against the hold or on a limp
+            # knee, and for seconds after it their torque pulling the knee back onto their own
+            # path, are not bounded by what normal walking gives
+            if mode != GuardMode.ASSIST:
+                self._assist_since = None
+            elif self._assist_since is None:
+                self._assist_since = now_s
+            if mode == GuardMode.ASSIST and now_s - self._assist_since >= cfg.residual_settle_s \
+                    and tick is not None and encoder_ok \
+                    and math.isfinite(float(qd[0])) and math.isfinite(float(qd[1])):
+                self.residual.begin(tick, q, qd, knee)
+            else:
+                self.residual.clear()
+                self._res_over = 0
         self.mode = mode
         if self.active:
             self.last_active_s = now_s
@@ -403,8 +571,22 @@ class DriverGuard:
         before = sorted(self.latched)
         self.latched, self.detail = {}, {}
         self.hold_q, self.scale, self._stuck = None, 1.0, 0
+        self._res_over = 0
+        if self.residual is not None:
+            self.residual.clear()
         self.reset_message = f"reset from {', '.join(before) or 'nothing latched'}"
         return True, self.reset_message
+
+    def residual_summary(self) -> str:
+        """``p50=..,p99=..,p999=..,max=..,n=..;bound=..``: the distribution of the
+        motion-against-torque residual's ``|r|`` so far (N m) and its bound; empty without a
+        model (the drivers' ``/diagnostics`` value ``residual_nm``)."""
+        res = self.residual
+        if res is None:
+            return ""
+        p50, p99, p999 = res.quantiles()
+        return (f"p50={p50:.2f},p99={p99:.2f},p999={p999:.2f},max={res.max_abs_nm:.2f},"
+                f"n={res.n};bound={self.config.residual_bound_nm:g}")
 
     def reasons(self) -> tuple[str, ...]:
         """The latched reasons, sorted."""

@@ -64,7 +64,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from ..control.assist import AssistController
-from ..control.drive import Drive, guard_config
+from ..control.drive import Drive, guard_config, knee_model
 from ..control.driver_guard import DriverGuard, GuardMode
 from ..control.gait_clock import PHASE_LABELS, GaitClock
 from ..control.loop import ControlLoop, DeadlineTimer, ObservationRing
@@ -276,7 +276,8 @@ class ControlLoopNode(LifecycleNode):
                           patient_kd_nm_s_per_rad=vp["patient_kd_nm_s_per_rad"])
         # the driver's limits, watchdog, deadman, latch and graded reaction: the same guard
         # the simulated driver node is a shell over, with the same parameters
-        drive = Drive(vp, table, DriverGuard(guard_config(vp)), plant,
+        rows = knee_model(body, gait, table, plant.knee_dynamics)  # the plant's folded rows
+        drive = Drive(vp, table, DriverGuard(guard_config(vp), rows), plant,
                       SensorFaults(vp, vp["fault_seed"]), partial(winding_step, motor),
                       np.full(2, motor.ambient_c))
         try:
@@ -663,6 +664,7 @@ class ControlLoopNode(LifecycleNode):
             key = (g.mode, g.reasons(), g.reset_message)
             detail = sorted(g.detail.items())
             latched = bool(g.latched)
+            residual = g.residual_summary()
         if key == self.last_driver_diag[0] and now - self.last_driver_diag[1] < 1.0:
             return
         self.last_driver_diag = (key, now)
@@ -673,7 +675,8 @@ class ControlLoopNode(LifecycleNode):
                     else DiagnosticStatus.ERROR if latched else DiagnosticStatus.WARN)
         st.message = mode.name
         st.values = [KeyValue(key="latched", value=",".join(reasons)),
-                     KeyValue(key="reset", value=reset_message)] + [
+                     KeyValue(key="reset", value=reset_message),
+                     KeyValue(key="residual_nm", value=residual)] + [
             KeyValue(key=r, value=v) for r, v in detail]
         d.header.stamp = self.get_clock().now().to_msg()
         p_diag.publish(d)

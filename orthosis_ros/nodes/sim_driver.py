@@ -72,7 +72,7 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from ..control.driver_guard import DriverGuard, GuardMode
-from ..control.drive import guard_config
+from ..control.drive import guard_config, knee_model
 from ..core.reference import KNEE_INDEX, pinion_columns, reference_table
 from ..core import fourbar as fb
 from ..core.body import load_body
@@ -122,6 +122,15 @@ SPECS = {
                              "support", 0.05, 10.0, True),
     "reset_holdoff_s": ParamSpec(1.0, "a reset needs every condition clear this long", 0.0,
                                  60.0, True),
+    "residual_bound_nm": ParamSpec(80.0, "measured knee motion against the applied torque: "
+                                   "a momentum residual over this (N m) trips", 5.0, 300.0,
+                                   True),
+    "residual_steps": ParamSpec(3, "... for this many steps running", 1, 50, True),
+    "residual_cutoff_hz": ParamSpec(40.0, "cut-off of the momentum observer", 1.0, 200.0,
+                                    True),
+    "residual_settle_s": ParamSpec(3.0, "... judged once assist has run this long (after a "
+                                   "start, hold or stop the wearer's torque settles)", 0.0,
+                                   30.0, True),
     "run_token": ParamSpec("", "per-run token every command, reference and heartbeat carries",
                            read_only=True),
     "command_writer": ParamSpec("dynamics", "the one node allowed to publish knee/command "
@@ -135,6 +144,11 @@ SPECS = {
     "fault_encoder_noise_rad": ParamSpec(0.0, "encoder noise standard deviation", 0.0, 0.5),
     "fault_encoder_stuck": ParamSpec(False, "encoder holds its last reading"),
     "fault_encoder_nan": ParamSpec(False, "encoder reads NaN"),
+    "fault_encoder_offset_rad": ParamSpec(0.0, "encoder reads this much more", -1.0, 1.0),
+    "fault_encoder_slip_rad_s": ParamSpec(0.0, "encoder slips: its reading drifts at this "
+                                          "rate (and keeps what it slipped)", -2.0, 2.0),
+    "fault_torque_delivery": ParamSpec(1.0, "fraction of the applied torque the transmission "
+                                       "delivers to the knee (it reports all of it)", 0.0, 1.0),
     "fault_torque_saturation_nm": ParamSpec(0.0, "extra pinion torque cap; 0 = off", 0.0, 200.0),
     "fault_current_offset_a": ParamSpec(0.0, "current sensor reads this much more", -100.0,
                                         100.0),
@@ -216,6 +230,7 @@ class SimDriver(LifecycleNode):
         self.plant = KneePlant(body, gait, self.table, patient_share=p["patient_share"],
                                patient_kp_nm_per_rad=p["patient_kp_nm_per_rad"],
                                patient_kd_nm_s_per_rad=p["patient_kd_nm_s_per_rad"])
+        folded = self.plant.knee_dynamics  # the driver's model of the knees reuses them
         self.wearer = None
         if p["wearer"]:
             try:
@@ -240,10 +255,12 @@ class SimDriver(LifecycleNode):
             self.msg_imu.orientation_covariance[4] = c.imu_angle_noise_rad ** 2
             self.msg_imu.angular_velocity_covariance[4] = c.imu_rate_noise_rad_s ** 2
             self.msg_imu.linear_acceleration_covariance[0] = -1.0  # not provided
-        self.guard = DriverGuard(guard_config(p))  # as the control loop builds it
+        # as the control loop builds it; the knees' rows for the motion-against-torque check
+        self.guard = DriverGuard(guard_config(p), knee_model(body, gait, self.table, folded))
         self.rng = np.random.default_rng(p["fault_seed"])
         self.winding_c = np.full(2, self.motor.ambient_c)
         self.stuck_q = None
+        self.slip_rad = 0.0  # what a slipping encoder has slipped so far (rad)
         self.enc = None  # the encoder's last reading (q, qd)
         self.outbox = collections.deque()
         self.token = p["run_token"]
@@ -529,17 +546,19 @@ class SimDriver(LifecycleNode):
         ratio = self.table.dknee_dpinion[k]
         q, qd = self.enc if self.enc is not None else self._encoder()
         out = self.guard.step(now, q, qd, ratio, bool(self.table.double_support[k]),
-                              self.table.qd[k, KNEE_INDEX])
+                              self.table.qd[k, KNEE_INDEX], tick=k)
         device = np.array(out.knee_torque_nm)
         pinion = np.array(out.pinion_torque_nm)
         if p["fault_torque_saturation_nm"] > 0:  # a weak drive: less, never more
             pinion = np.clip(pinion, -p["fault_torque_saturation_nm"],
                              p["fault_torque_saturation_nm"])
             device = np.where(out.knee_cap_nm > np.zeros(2), pinion / ratio, 0.0)
+        delivered = device * p["fault_torque_delivery"]  # it reports all of ``device``
         if self.wearer is not None:
-            self._step_wearer(stamp, dt, device)
+            dt_step = self._step_wearer(stamp, dt, delivered)
         else:
-            self.plant.step_tick(k, dt, device)
+            self.plant.step_tick(k, dt, delivered)
+            dt_step = dt
         current = pinion / self.motor.torque_constant_nm_per_a + p["fault_current_offset_a"]
         loss = self.motor.copper_loss_k_w_per_nm2 * pinion**2
         self.winding_c += dt * (loss - (self.winding_c - self.motor.ambient_c)
@@ -547,7 +566,8 @@ class SimDriver(LifecycleNode):
             / self.motor.thermal_capacitance_j_per_k
         self.guard.measured(now, current, self.winding_c)
         q, qd = self.enc = self._encoder()  # what the drive reads for the next period
-        patient = self.plant.applied_torque_nm - device
+        self.guard.observe(now, qd, dt_step)  # the motion against the torque applied
+        patient = self.plant.applied_torque_nm - delivered
         # CDR bytes laid out once for these names (cdr_fields.JointStateWriter), no message
         # object per tick; held back fault_latency_s when that fault is injected. The motor
         # states go first, so the monitor (woken by the joint states) has this tick's current
@@ -588,6 +608,10 @@ class SimDriver(LifecycleNode):
             q, qd = self.stuck_q[0].copy(), self.stuck_q[1].copy()
         else:
             self.stuck_q = None
+        if p["fault_encoder_slip_rad_s"]:  # one period's slip per reading, kept
+            self.slip_rad += p["fault_encoder_slip_rad_s"] / p["rate_hz"]
+            qd = qd + p["fault_encoder_slip_rad_s"]
+        q = q + (p["fault_encoder_offset_rad"] + self.slip_rad)
         if p["fault_encoder_noise_rad"] > 0:
             q = q + self.rng.normal(0.0, p["fault_encoder_noise_rad"], 2)
         if p["fault_encoder_nan"]:
@@ -610,19 +634,23 @@ class SimDriver(LifecycleNode):
                      # the stale-input margin: each input's largest age so far, and the limit
                      KeyValue(key="max_input_age_s", value=",".join(
                          f"{k}={v:.4f}" for k, v in sorted(g.max_age_s.items()))
-                         + f";limit={g.config.stale_s:.4f}")] + [
+                         + f";limit={g.config.stale_s:.4f}"),
+                     # the motion-against-torque residual's |r| so far, and its bound
+                     KeyValue(key="residual_nm", value=g.residual_summary())] + [
             KeyValue(key=r, value=d) for r, d in sorted(g.detail.items())]
         self.msg_diag.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(self.msg_diag)
 
-    def _step_wearer(self, stamp, dt: float, device) -> None:
+    def _step_wearer(self, stamp, dt: float, device) -> float:
         """Advance the wearer to ``stamp`` (the clock: the wearer's time is the time since the
         first reference's stamp; a gap over 0.1 s counts as 0.1 s) and publish their sensors
-        at it."""
+        at it. Returns the time the wearer advanced (s)."""
         w = self.wearer
         s_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        dt_step = 0.0
         if self.wearer_last_ns is not None and s_ns > self.wearer_last_ns:
-            w.step(min((s_ns - self.wearer_last_ns) * 1e-9, 0.1), device)
+            dt_step = min((s_ns - self.wearer_last_ns) * 1e-9, 0.1)
+            w.step(dt_step, device)
         self.wearer_last_ns = s_ns
         t = w.t_s
         ang, rate = w.sense_thigh(t)
@@ -639,6 +667,7 @@ class SimDriver(LifecycleNode):
         pub_imu.publish(imu)
         pub_truth.publish(self.truth_writer.write((
             float(stamp.sec), float(stamp.nanosec), *map(float, (t, *w.truth(t))))))
+        return dt_step
 
 
 def main(args=None) -> None:

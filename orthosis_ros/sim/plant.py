@@ -153,6 +153,12 @@ class KneePlant:
                                  ref.qdd[:, KNEE_INDEX], table.knee_torque_nm]),
                 ref.double_support, rear)]
 
+    @property
+    def knee_dynamics(self) -> MeasuredKneeDynamics | None:
+        """The folded knee rows on the table's grid (of the reference gait, what
+        ``gait/reference`` carries), or None without a table."""
+        return self._rows_dyn
+
     def tick_index(self, t_s: float) -> int | None:
         """Row of the table for ``t_s``, or None without a table or off its grid."""
         if self._rows is None:

@@ -573,6 +573,7 @@ class WearerPlant:
         self.max_step_s = float(max_step_s)
         self.last_stamp_ns: int | None = None
         self._dt_s = 0.0
+        self.last_dt_s = 0.0  # the time the last step advanced the wearer (s)
 
     def at_stamp(self, stamp_ns: int) -> float:
         """Note the stamp (ns) of the tick to step; the wearer's in-cycle time (s) now."""
@@ -587,6 +588,7 @@ class WearerPlant:
         """Advance the wearer by the time noted by :meth:`at_stamp` (``t_cycle_s`` and the
         drive's period ``dt_s`` are not used: the wearer keeps their own time)."""
         dt, self._dt_s = self._dt_s, 0.0
+        self.last_dt_s = dt
         if dt > 0:
             self.wearer.step(dt, device_torque_nm)
 
