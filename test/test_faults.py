@@ -88,7 +88,8 @@ while rclpy.ok():
 class System:
     """The four nodes (one process each) and what the probe sees of the driver."""
 
-    def __init__(self, node, rate_hz, tmp_path, driver_params=None, cycles=0):
+    def __init__(self, node, rate_hz, tmp_path, driver_params=None, cycles=0,
+                 cycle_time_s=8.0, monitor_params=None):
         self.node, self.rate = node, rate_hz
         self.tmp_path = tmp_path
         self.procs = {}
@@ -100,9 +101,11 @@ class System:
                                  lambda m: self.states.append(state_text(m)), 1000)
         params = yaml.safe_load(PARAMS.read_text())
         params["sim_driver"]["ros__parameters"].update(driver_params or {})
+        params["safety_monitor"]["ros__parameters"].update(monitor_params or {})
         self.params_file = tmp_path / "controller.yaml"
         self.params_file.write_text(yaml.safe_dump(params))
-        common = dict(rate_hz=rate_hz, cycle_time_s=8.0, run_token=TOKEN)
+        self.cycle_time_s = cycle_time_s
+        common = dict(rate_hz=rate_hz, cycle_time_s=cycle_time_s, run_token=TOKEN)
         self.overrides = {
             "gait_phase": dict(common, cycles=cycles, autostart=False),
             "dynamics": dict(common),
@@ -111,6 +114,9 @@ class System:
         }
         for name in NODE_MODULES:
             self.start(name)
+
+    #: where the driver's parameters are set from outside, and their prefix there
+    param_service, param_prefix = "/sim_driver/set_parameters", ""
 
     def start(self, name):
         cmd = [sys.executable, "-m", NODE_MODULES[name], "--ros-args", "--params-file",
@@ -427,3 +433,350 @@ def test_monitor_reset_refused_while_a_fault_recurs_every_100_ms():
     for k in range(50, 110):
         logic.update(logic.conditions(knee_q_rad=[0.5, 0.5]), k * 0.02)
     assert logic.reset(109 * 0.02)[0]
+
+
+
+# --- motion against torque (item 5's second half) ------------------------------------------
+#: the guard's bound and persistence as the driver runs them (its parameters' defaults)
+from orthosis_ros.nodes.sim_driver import SPECS as DRIVER_SPECS  # noqa: E402
+
+BOUND_NM = DRIVER_SPECS["residual_bound_nm"].default
+
+
+class Readings:
+    """What the driver publishes of each plant step, as the probe hears it: ``joint_states``
+    (the encoders' angles and rates after the step, the torque applied in it, the tick's stamp)
+    and the ``gait/reference`` ticks (stamp -> in-cycle time). Kept as the raw CDR bytes and
+    read afterwards (decoding 1000 messages a second in this process took the CPU the nodes
+    needed at 500 Hz on 2 cores)."""
+
+    def __init__(self, node):
+        from sensor_msgs.msg import JointState
+        from trajectory_msgs.msg import JointTrajectory
+        self.raw_js, self.raw_ref = [], []
+        self._js, self._t_of = [], {}
+        node.create_subscription(JointState, "joint_states", self.raw_js.append, 5000,
+                                 raw=True)
+        node.create_subscription(JointTrajectory, "gait/reference", self.raw_ref.append, 5000,
+                                 raw=True)
+
+    @property
+    def js(self):
+        """[(stamp ns, position (2,), velocity (2,), effort (2,))] in arrival order."""
+        from orthosis_ros.ros.cdr_fields import joint_state_fields
+        from orthosis_ros.ros.msg_conv import joint_state_arrays
+        for data in self.raw_js[len(self._js):]:
+            f = joint_state_fields(data)
+            self._js.append((f.stamp_sec * 1_000_000_000 + f.stamp_nanosec,
+                             *joint_state_arrays(f)))
+        return self._js
+
+    @property
+    def t_of(self):
+        """Stamp ns -> in-cycle time (s) of every reference heard."""
+        from orthosis_ros.ros.cdr_fields import reference_fields
+        for data in self.raw_ref[len(self._t_of):]:
+            f = reference_fields(data)
+            self._t_of[f.stamp_sec * 1_000_000_000 + f.stamp_nanosec] = f.t_cycle_s
+        return self._t_of
+
+    def t_cycle(self):
+        """The in-cycle time of the newest reference (s), or None."""
+        from orthosis_ros.ros.cdr_fields import reference_fields
+        return reference_fields(self.raw_ref[-1]).t_cycle_s if self.raw_ref else None
+
+
+def _world(cycle_time_s):
+    from orthosis_ros.core import fourbar as fb
+    from orthosis_ros.core.body import load_body
+    from orthosis_ros.core.device import dressed_body, load_device_option
+    from orthosis_ros.core.gait import load_gait
+    from orthosis_ros.core.kinematics import build_chain
+    cfg = REPO / "config"
+    mech = fb.load_mechanism(cfg / "mechanism_paper.yaml")
+    body = dressed_body(load_body(cfg / "body.yaml"), load_device_option(cfg / "device.yaml"),
+                        mech)
+    gait = load_gait(cfg / "gait_reduced.yaml", cycle_time_s=cycle_time_s)
+    chains = {"right": build_chain(body, "right"), "left": build_chain(body, "left")}
+    return body, gait, chains
+
+
+def recomputed_residual(readings, rate_hz, cycle_time_s, since_ns, every=1):
+    """The one-step residual of every plant step after ``since_ns``, recomputed outside the
+    driver from what it published: with the core's own knee rows (``sim.plant.knee_rows``,
+    ``equations_of_motion``/``inverse_dynamics``; the driver uses the folded ones) at the
+    previous reading and the tick of the step's stamp,
+    ``d = A (q'_after - q'_before) rate + c - tau_applied`` for each knee the rows judge (NaN
+    for the other), unfiltered. Steps whose previous reading is not the period before (one
+    lost, or a step on the driver's own clock) are left out; ``every``: each so many steps
+    only (the core's rows cost a few ms each). Returns [(stamp ns, d (2,))]."""
+    from orthosis_ros.core.gait import evaluate_gait
+    from orthosis_ros.core.reference import KNEE_INDEX
+    from orthosis_ros.sim.plant import knee_rows
+    body, gait, chains = _world(cycle_time_s)
+    period_ns = 1e9 / rate_hz
+    out = []
+    js = readings.js
+    t_of = readings.t_of
+    for i, ((s0, q0, v0, _), (s1, _, v1, tau)) in enumerate(zip(js, js[1:])):
+        if i % every:
+            continue
+        t = t_of.get(s1)
+        if s1 <= since_ns or t is None or abs((s1 - s0) - period_ns) > 0.01 * period_ns:
+            continue
+        g = evaluate_gait(gait, t)
+        q, qd = g.q[0].copy(), g.qd[0].copy()
+        q[KNEE_INDEX], qd[KNEE_INDEX] = q0, v0
+        A, c, solved = knee_rows(body, chains, q, qd, g.qdd[0], bool(g.stance_right[0]),
+                                 bool(g.double_support[0]))
+        d = A @ ((v1 - v0) * rate_hz) + c - tau
+        out.append((s1, np.where(solved, d, np.nan)))
+    return out
+
+
+def set_driver_param(s, name, value):
+    """Set a parameter of the running driver from this (foreign) process; the number of joint
+    states heard when the answer came (the set is in force before it)."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    v = (ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+         if isinstance(value, bool) else
+         ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value)))
+    req = SetParameters.Request(parameters=[Parameter(name=s.param_prefix + name, value=v)])
+    res = call(s.node, SetParameters, s.param_service, req)
+    assert res.results[0].successful, res.results[0].reason
+
+
+STEPS = DRIVER_SPECS["residual_steps"].default
+
+
+def judge_detection(s, rd, since_ns, rate_hz):
+    """Periods from the fault becoming detectable to the safe state (OFF: zero torque).
+
+    Detectable: the first step after ``since_ns`` from which the residual recomputed outside
+    the driver (:func:`recomputed_residual`, unfiltered) is over the bound on a judged knee for
+    ``residual_steps`` steps running (a perfect observer with the driver's persistence would
+    trip there); the safe state: the first joint state from then on that applied zero torque on
+    both knees. Both by stamp, in periods. The steps around it must all have been heard."""
+    d = recomputed_residual(rd, rate_hz, s.cycle_time_s, since_ns)
+    assert d, "no step recomputed"
+    over = [np.nanmax(np.abs(x)) > BOUND_NM for _, x in d]
+    run = 0
+    first = None
+    for i, o in enumerate(over):
+        run = run + 1 if o else 0
+        if run == STEPS:
+            first = d[i - STEPS + 1][0]
+            break
+    top = max(np.nanmax(np.abs(x)) for _, x in d)
+    assert first is not None, f"never detectable: max |d| {top:.1f} N m over {len(d)} steps"
+    off = next((st for st, _, _, tau in rd.js if st >= first and not np.any(tau)), None)
+    assert off is not None, s.why()
+    # every step from 5 periods before it to the safe state heard and recomputed
+    period = 1e9 / rate_hz
+    near = [st for st, _ in d if first - 5 * period <= st <= off]
+    assert len(near) >= round((off - first) / period) + 5, (len(near), s.why())
+    return (off - first) / period, d
+
+
+SETTLE_S = DRIVER_SPECS["residual_settle_s"].default
+#: the monitor's balance check on a wrong reading (its DBM from the encoders) stops assist
+#: first for an offset or a slowly frozen reading; made lenient in those tests, so the
+#: driver's own check is what is judged
+LENIENT_MONITOR = {"dbm_margin_m": 0.0, "dbm_warn_m": 0.0, "debounce_count": 100}
+#: trips of a stall of this shared machine (a stale input; the monitor's stop for it)
+LOAD_TRIPS = {"heartbeat_lost", "stale_command", "stale_reference", "monitor_stop",
+              "monitor_de_energise"}
+
+
+def load_trip(s):
+    """The driver latched only for stale inputs (the monitor's stop and de-energise only for
+    ``stale_input``): a stall of the loaded machine, not the fault under test."""
+    got = [r for r in s.latched() if r]
+    d = s.diag[-1][1] if s.diag else {}
+    return bool(got) and set(got) <= LOAD_TRIPS and all(
+        set(d.get(m, "stale_input").split(",")) <= {"stale_input", "persistent_stop"}
+        for m in ("monitor_stop", "monitor_de_energise"))
+
+
+def reset_after_load_trip(s):
+    """Reset after the hold-off, as go() does after a false trip of the start-up, and say so."""
+    print(f"load trip ({s.why()}); reset", file=sys.stderr)
+    s.spin(1.2)
+    call(s.node, Trigger, "safety/reset", Trigger.Request())
+    s.spin(0.5)
+
+
+def _inject_and_judge(s, rd, rate_hz, name, value, window_s, wait_s=15.0):
+    """Inject ``name = value`` once the driver has assisted for its ``residual_settle_s`` (and
+    0.2 s more) and the tick is in ``window_s`` (in-cycle s), then judge."""
+    need = int((SETTLE_S + 0.2) * rate_hz)
+
+    def ready():
+        t = rd.t_cycle()
+        return t is not None and any(a <= t % s.cycle_time_s <= b for a, b in window_s) \
+            and len(s.status) > need and all(x[MODE] == 0.0 for x in s.status[-need:])
+    for _ in range(4):
+        if spin_until(s.node, lambda: ready() or load_trip(s), 2 * s.cycle_time_s + 10) \
+                and not load_trip(s):
+            break
+        reset_after_load_trip(s)
+    assert ready(), (rd.t_cycle(), s.why())
+    n0 = len(rd.raw_js)
+    set_driver_param(s, name, value)
+    assert spin_until(s.node, lambda: "torque_residual" in s.latched(), wait_s), s.why()
+    s.settle()
+    # before the injection it assisted (no trip while normal)
+    assert all(not np.any(tau == 0.0) for _, _, _, tau in rd.js[n0 // 2:n0]), "not assisting"
+    assert s.mode() == GuardMode.OFF and not np.any(s.status[-1][DEVICE]), s.why()
+    if isinstance(s, LoopSystem):
+        # the loop publishes its observations from a ring that is decimated when its
+        # publisher falls behind (README: control loop mode): not every step is heard, so
+        # the periods are judged in the node graph (every step heard) and in bench_faults.py
+        return None, None
+    periods, d = judge_detection(s, rd, rd.js[n0 - 1][0], rate_hz)
+    return periods, d
+
+
+class LoopSystem(System):
+    """``orthosis bringup --mode loop``'s process (the control_loop node: the same driver guard
+    in one real-time loop), with the probe of :class:`System`; the driver's parameters are the
+    loop's ``sim_driver.*``."""
+
+    param_service, param_prefix = "/control_loop/set_parameters", "sim_driver."
+
+    def __init__(self, node, rate_hz, tmp_path, driver_params=None, cycle_time_s=8.0,
+                 monitor_params=None):
+        from argparse import Namespace
+        from orthosis_ros.commands import bringup
+        self.node, self.rate, self.tmp_path, self.cycle_time_s = node, rate_hz, tmp_path, \
+            cycle_time_s
+        self.procs, self.status, self.diag, self.states = {}, [], [], []
+        node.create_subscription(Float64MultiArray, "driver/status",
+                                 lambda m: self.status.append(np.array(m.data)), 1000)
+        node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
+        node.create_subscription(DiagnosticStatus, "safety/state",
+                                 lambda m: self.states.append(state_text(m)), 1000)
+        params = yaml.safe_load(PARAMS.read_text())
+        params["sim_driver"]["ros__parameters"].update(driver_params or {})
+        params["safety_monitor"]["ros__parameters"].update(monitor_params or {})
+        src = tmp_path / "controller.yaml"
+        src.write_text(yaml.safe_dump(params))
+        ov = bringup.overrides(Namespace(rate_hz=rate_hz, cycle_time_s=cycle_time_s, cycles=0,
+                                         assist_level=1.0, mode="loop", run_token=TOKEN))
+        path = bringup.loop_params_file(str(src), ov, str(tmp_path / "control_loop.yaml"))
+        log = open(tmp_path / "control_loop.log", "a")
+        self.procs["control_loop"] = subprocess.Popen(
+            [sys.executable, "-m", "orthosis_ros.nodes.control_loop", "--ros-args",
+             "--params-file", path, "-p", "autostart:=true"], start_new_session=True,
+            stdout=log, stderr=subprocess.STDOUT)
+
+    def go(self, accept=None):
+        res = call(self.node, Trigger, "gait/start", Trigger.Request(), timeout_s=60)
+        assert res.success
+        n = len(self.status)
+        assert spin_until(self.node, lambda: len(self.status) > n + self.rate * 0.5 and all(
+            x[MODE] == 0.0 for x in self.status[-int(self.rate * 0.5):]), 30), self.why()
+
+
+@pytest.fixture
+def loop_system(ros, tmp_path):
+    node, _ = ros
+    made = []
+
+    def make(rate_hz, **kw):
+        s = LoopSystem(node, rate_hz, tmp_path, **kw)
+        made.append(s)
+        return s
+    yield make
+    for s in made:
+        stop_process_groups(list(s.procs.values()))
+
+
+MODES = pytest.mark.parametrize("mode", ["multi", "loop"])
+
+
+def _system(mode, system, loop_system):
+    return system if mode == "multi" else loop_system
+
+
+@MODES
+@RATES
+def test_transmission_delivering_none_of_its_torque_de_energises_within_ten_periods(
+        system, loop_system, mode, rate_hz):
+    """``fault_torque_delivery`` 0 (set from this process): the drive reports its torque, the
+    knee receives none. Injected in early stance, where the stance knee carries 150-226 N m:
+    the measured motion says the knee got that much less than applied."""
+    s = _system(mode, system, loop_system)(rate_hz)
+    rd = Readings(s.node)
+    s.go()
+    periods, _ = _inject_and_judge(s, rd, rate_hz, "fault_torque_delivery", 0.0,
+                                   [(0.1, 0.5), (4.1, 4.5)])
+    assert periods is None or periods <= 10, (periods, s.why())
+    assert "measured motion inconsistent with the applied torque" in s.why()
+
+
+@MODES
+@RATES
+def test_encoder_offset_de_energises_within_ten_periods(system, loop_system, mode, rate_hz):
+    """An encoder reading 0.25 rad (14 deg) high, set in single support: at the stance knee
+    the model's torque at the reading is ~150 N m off the one applied."""
+    s = _system(mode, system, loop_system)(rate_hz, monitor_params=LENIENT_MONITOR)
+    rd = Readings(s.node)
+    s.go()
+    periods, _ = _inject_and_judge(s, rd, rate_hz, "fault_encoder_offset_rad", 0.25,
+                                   [(0.3, 2.0), (4.3, 6.0)])
+    assert periods is None or periods <= 10, (periods, s.why())
+
+
+@MODES
+@RATES
+def test_stuck_encoder_at_a_slow_reference_now_trips(system, loop_system, mode, rate_hz):
+    """The gait played over 40 s: no knee reference rate reaches the 0.2 rad/s the driver's
+    reference-speed check needs (0.19 rad/s at most). The encoder's shaft freezes while its
+    electronics live on (0.5 mrad of noise on the angle, from the params file): the reading
+    is never the same twice, so neither that check nor the monitor's bit-for-bit one (which
+    catches a noiseless frozen reading at this speed) can see it; only the motion-against-
+    torque check can. It de-energises within 10 periods of the frozen reading becoming
+    inconsistent with the applied torque."""
+    s = _system(mode, system, loop_system)(
+        rate_hz, cycle_time_s=40.0, driver_params={"fault_encoder_noise_rad": 5e-4},
+        monitor_params=LENIENT_MONITOR)
+    rd = Readings(s.node)
+    s.go()
+    # injected where the stance knee will move most (in-process: a trip 3-5 s later)
+    periods, d = _inject_and_judge(s, rd, rate_hz, "fault_encoder_stuck", True,
+                                   [(0.5, 2.5), (8.0, 11.0), (20.5, 22.5), (28.0, 31.0)],
+                                   wait_s=20.0)
+    assert periods is None or periods <= 10, (periods, s.why())
+    assert "encoder_stuck" not in s.latched() and "monitor_de_energise" not in s.latched(), \
+        s.why()
+
+
+@MODES
+@RATES
+def test_normal_run_does_not_trip_and_stays_under_the_bound(system, loop_system, mode,
+                                                            rate_hz):
+    """A whole gait cycle and more of normal assist: never ``torque_residual``, the driver's
+    own residual (its diagnostics) and the one recomputed outside it under the bound with the
+    margin the README states (1.5x)."""
+    s = _system(mode, system, loop_system)(rate_hz)
+    rd = Readings(s.node)
+    s.go()
+    n0 = len(rd.raw_js)
+    for _ in range(3):  # a stall of the loaded machine (a stale trip) voids the run: again
+        s.spin(9.0)
+        assert "torque_residual" not in s.latched(), s.why()
+        if not load_trip(s):
+            break
+        reset_after_load_trip(s)
+        assert spin_until(s.node, lambda: s.mode() == GuardMode.ASSIST, 10), s.why()
+        n0 = len(rd.raw_js)
+    assert s.mode() == GuardMode.ASSIST, s.why()
+    dist = dict(x.split("=") for x in s.diag[-1][1]["residual_nm"].split(";")[0].split(","))
+    # judged (after the settle) for most of the run, under the bound with its margin
+    assert int(dist["n"]) > 4 * rate_hz and float(dist["max"]) * 1.5 <= BOUND_NM, dist
+    every = int(rate_hz // 100)  # 100 steps a second
+    d = recomputed_residual(rd, rate_hz, s.cycle_time_s, rd.js[n0 - 1][0], every)
+    assert len(d) > 0.5 * 9.0 * 100
+    assert max(np.nanmax(np.abs(x)) for _, x in d) * 1.5 <= BOUND_NM
