@@ -294,6 +294,9 @@ class DriverGuard:
         self.residual = None if rows is None else TorqueResidual(
             rows, self.config.residual_cutoff_hz)
         self._res_over = 0
+        #: the most steps running the residual has been over its bound (a trip at
+        #: ``residual_steps``): the persistence's margin, in the diagnostics
+        self.residual_longest_over = 0
         self._assist_since: float | None = None  # when the present run of ASSIST began
         self.latched: dict[str, bool] = {}  # reason -> de-energises at once
         self.detail: dict[str, str] = {}  # reason -> what was seen (writer names, ages)
@@ -441,6 +444,7 @@ class DriverGuard:
         cfg = self.config
         over = any(math.isfinite(x) and abs(x) > cfg.residual_bound_nm for x in r)
         self._res_over = self._res_over + 1 if over else 0
+        self.residual_longest_over = max(self.residual_longest_over, self._res_over)
         if self._res_over >= cfg.residual_steps:
             shown = ", ".join("-" if not math.isfinite(x) else f"{x:+.1f}" for x in r)
             self.trip(now_s, "torque_residual", True,
@@ -578,15 +582,17 @@ class DriverGuard:
         return True, self.reset_message
 
     def residual_summary(self) -> str:
-        """``p50=..,p99=..,p999=..,max=..,n=..;bound=..``: the distribution of the
-        motion-against-torque residual's ``|r|`` so far (N m) and its bound; empty without a
-        model (the drivers' ``/diagnostics`` value ``residual_nm``)."""
+        """``p50=..,p99=..,p999=..,max=..,n=..,longest_over=..;bound=..``: the distribution of
+        the motion-against-torque residual's ``|r|`` so far (N m), the most steps running it
+        was over the bound, and the bound; empty without a model (the drivers'
+        ``/diagnostics`` value ``residual_nm``)."""
         res = self.residual
         if res is None:
             return ""
         p50, p99, p999 = res.quantiles()
         return (f"p50={p50:.2f},p99={p99:.2f},p999={p999:.2f},max={res.max_abs_nm:.2f},"
-                f"n={res.n};bound={self.config.residual_bound_nm:g}")
+                f"n={res.n},longest_over={self.residual_longest_over};"
+                f"bound={self.config.residual_bound_nm:g}")
 
     def reasons(self) -> tuple[str, ...]:
         """The latched reasons, sorted."""

@@ -53,7 +53,11 @@ Publishes ``joint_states`` (knee angle, rate, applied device torque as effort),
 winding current in A as the effort, sent just before the joint states of the same tick) and
 ``driver/status``
 (:data:`STATUS_LABELS`). Fault injection: latency, dropped messages, encoder noise, stuck
-encoder, NaN encoder, torque saturation, a current-sensor offset (seeded by ``fault_seed``).
+encoder, NaN encoder, an encoder offset or slip, torque saturation, a transmission that
+delivers only a fraction of the torque it reports, a current-sensor offset (seeded by
+``fault_seed``). The guard's motion-against-torque check gets the knees' rows of the model
+(:func:`orthosis_ros.control.drive.knee_model`, the plant's folded rows) and each step's
+measured rates after it (``DriverGuard.observe``).
 """
 
 from __future__ import annotations
