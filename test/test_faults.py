@@ -502,27 +502,28 @@ def _world(cycle_time_s):
 
 
 def recomputed_residual(readings, rate_hz, cycle_time_s, since_ns, every=1):
-    """The one-step residual of every plant step after ``since_ns``, recomputed outside the
-    driver from what it published: with the core's own knee rows (``sim.plant.knee_rows``,
-    ``equations_of_motion``/``inverse_dynamics``; the driver uses the folded ones) at the
-    previous reading and the tick of the step's stamp,
+    """The one-step residual of every plant step after the joint state stamped ``since_ns``,
+    recomputed outside the driver from what it published: with the core's own knee rows
+    (``sim.plant.knee_rows``, ``equations_of_motion``/``inverse_dynamics``; the driver uses the
+    folded ones) at the previous reading and the tick of the step,
     ``d = A (q'_after - q'_before) rate + c - tau_applied`` for each knee the rows judge (NaN
-    for the other), unfiltered. Steps whose previous reading is not the period before (one
-    lost, or a step on the driver's own clock) are left out; ``every``: each so many steps
-    only (the core's rows cost a few ms each). Returns [(stamp ns, d (2,))]."""
+    for the other), unfiltered. Each joint state is one plant step of one period (the driver
+    publishes one per step, in order, on a reliable topic); the tick is its reference's (a step
+    on the driver's own clock, stamped by it, is at the last tick). ``every``: each so many
+    steps only (the core's rows cost a few ms each). Returns [(index in ``readings.js``,
+    d (2,))]."""
     from orthosis_ros.core.gait import evaluate_gait
     from orthosis_ros.core.reference import KNEE_INDEX
     from orthosis_ros.sim.plant import knee_rows
     body, gait, chains = _world(cycle_time_s)
-    period_ns = 1e9 / rate_hz
     out = []
-    js = readings.js
-    t_of = readings.t_of
-    for i, ((s0, q0, v0, _), (s1, _, v1, tau)) in enumerate(zip(js, js[1:])):
-        if i % every:
-            continue
-        t = t_of.get(s1)
-        if s1 <= since_ns or t is None or abs((s1 - s0) - period_ns) > 0.01 * period_ns:
+    js, t_of = readings.js, readings.t_of
+    start = next(i for i, x in enumerate(js) if x[0] == since_ns)
+    t = t_of.get(js[start][0])
+    for i in range(start + 1, len(js)):
+        (_, q0, v0, _), (s1, _, v1, tau) = js[i - 1], js[i]
+        t = t_of.get(s1, t)
+        if t is None or (i - start) % every:
             continue
         g = evaluate_gait(gait, t)
         q, qd = g.q[0].copy(), g.qd[0].copy()
@@ -530,7 +531,7 @@ def recomputed_residual(readings, rate_hz, cycle_time_s, since_ns, every=1):
         A, c, solved = knee_rows(body, chains, q, qd, g.qdd[0], bool(g.stance_right[0]),
                                  bool(g.double_support[0]))
         d = A @ ((v1 - v0) * rate_hz) + c - tau
-        out.append((s1, np.where(solved, d, np.nan)))
+        out.append((i, np.where(solved, d, np.nan)))
     return out
 
 
@@ -551,32 +552,29 @@ STEPS = DRIVER_SPECS["residual_steps"].default
 
 
 def judge_detection(s, rd, since_ns, rate_hz):
-    """Periods from the fault becoming detectable to the safe state (OFF: zero torque).
+    """Periods (plant steps) from the fault becoming detectable to the safe state (OFF: zero
+    torque on both knees).
 
     Detectable: the first step after ``since_ns`` from which the residual recomputed outside
     the driver (:func:`recomputed_residual`, unfiltered) is over the bound on a judged knee for
     ``residual_steps`` steps running (a perfect observer with the driver's persistence would
-    trip there); the safe state: the first joint state from then on that applied zero torque on
-    both knees. Both by stamp, in periods. The steps around it must all have been heard."""
+    trip there, at the last of them); the safe state: the first joint state from then on that
+    applied zero torque. Counted in the driver's steps (one a period), not stamps (which
+    carry the publisher's jitter)."""
     d = recomputed_residual(rd, rate_hz, s.cycle_time_s, since_ns)
     assert d, "no step recomputed"
-    over = [np.nanmax(np.abs(x)) > BOUND_NM for _, x in d]
-    run = 0
-    first = None
-    for i, o in enumerate(over):
-        run = run + 1 if o else 0
+    run, first = 0, None
+    for i, x in d:
+        run = run + 1 if np.nanmax(np.abs(x)) > BOUND_NM else 0
         if run == STEPS:
-            first = d[i - STEPS + 1][0]
+            first = i
             break
     top = max(np.nanmax(np.abs(x)) for _, x in d)
     assert first is not None, f"never detectable: max |d| {top:.1f} N m over {len(d)} steps"
-    off = next((st for st, _, _, tau in rd.js if st >= first and not np.any(tau)), None)
+    js = rd.js
+    off = next((i for i in range(first, len(js)) if not np.any(js[i][3])), None)
     assert off is not None, s.why()
-    # every step from 5 periods before it to the safe state heard and recomputed
-    period = 1e9 / rate_hz
-    near = [st for st, _ in d if first - 5 * period <= st <= off]
-    assert len(near) >= round((off - first) / period) + 5, (len(near), s.why())
-    return (off - first) / period, d
+    return off - first, d
 
 
 SETTLE_S = DRIVER_SPECS["residual_settle_s"].default
