@@ -689,6 +689,8 @@ def loop_system(ros, tmp_path):
     yield make
     for s in made:
         stop_process_groups(list(s.procs.values()))
+    # gone from the graph before the ros fixture looks for nodes it did not start
+    spin_until(node, lambda: "control_loop" not in node.get_node_names(), 15)
 
 
 MODES = pytest.mark.parametrize("mode", ["multi", "loop"])

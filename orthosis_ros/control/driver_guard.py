@@ -33,7 +33,8 @@ reads a clock). What it enforces:
     0 over ``ramp_s`` while the wearer is in double support (paused in single support), then
     ``RELEASED`` (zero torque);
   - faults of the actuator itself (over-current, encoder non-finite or stuck, measured motion
-    inconsistent with the applied torque, winding over-temperature, the monitor's DE_ENERGISE for such a reason), or a hold that is
+    inconsistent with the applied torque, winding over-temperature, the monitor's DE_ENERGISE
+    for such a reason), or a hold that is
     impossible (no valid angle to hold): ``OFF`` at once (zero torque);
   - the end of the gait (:meth:`finish`) is a state, not a fault: the same hold and ramp to
     zero torque, nothing latched.
