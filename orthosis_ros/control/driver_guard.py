@@ -32,11 +32,24 @@ reads a clock). What it enforces:
     ``tau = s (Kp (q_hold - q) - Kd q')`` within the limits; the scale ``s`` ramps from 1 to
     0 over ``ramp_s`` while the wearer is in double support (paused in single support), then
     ``RELEASED`` (zero torque);
-  - faults of the actuator itself (over-current, encoder non-finite or stuck, winding
-    over-temperature, the monitor's DE_ENERGISE for such a reason), or a hold that is
+  - faults of the actuator itself (over-current, encoder non-finite or stuck, measured motion
+    inconsistent with the applied torque, winding over-temperature, the monitor's DE_ENERGISE
+    for such a reason), or a hold that is
     impossible (no valid angle to hold): ``OFF`` at once (zero torque);
   - the end of the gait (:meth:`finish`) is a state, not a fault: the same hold and ramp to
     zero torque, nothing latched.
+
+* **Motion against torque** (:class:`TorqueResidual`, with a model of the knee rows given at
+  construction): a discrete generalized-momentum residual (De Luca's observer) of each knee
+  the model can judge, ``r = what the measured motion says the knee received - what the
+  driver applied``; ``|r|`` over ``residual_bound_nm`` for ``residual_steps`` steps running
+  trips ``torque_residual``, an actuator fault (a stuck, offset or slipping encoder, or a
+  transmission whose torque does not reach the knee). The wearer's own muscle torque is in
+  ``r`` too: the bound is set above what normal walking gives (the README's measurement), and
+  the check is armed only once the guard has assisted for ``residual_settle_s`` running (in
+  a hold the wearer's torque against it, on a limp knee the wearer's whole load, and for
+  seconds after either their torque pulling the knee back onto their path, are not bounded by
+  that measurement).
 
 Before its first valid heartbeat the guard applies nothing (``STANDBY``).
 """
@@ -48,7 +61,10 @@ from dataclasses import dataclass
 from enum import IntEnum
 from functools import cached_property
 
-__all__ = ["GuardMode", "GuardConfig", "GuardOutput", "DriverGuard", "ACTUATOR_FAULTS",
+from .torque_residual import TorqueResidual
+
+__all__ = ["GuardMode", "GuardConfig", "GuardOutput", "DriverGuard", "TorqueResidual",
+           "ACTUATOR_FAULTS",
            "MONITOR_ACTUATOR_REASONS", "stale_limit_s", "LEVEL_OK", "LEVEL_WARN",
            "LEVEL_STOP_ASSIST", "LEVEL_DE_ENERGISE"]
 
@@ -68,7 +84,7 @@ class GuardMode(IntEnum):
 
 #: the guard's own faults that de-energise at once (the actuator itself)
 ACTUATOR_FAULTS = frozenset({"over_current", "encoder_non_finite", "encoder_stuck",
-                             "over_temperature"})
+                             "over_temperature", "torque_residual"})
 #: monitor reasons that mean the actuator (or its sensing) is faulty: DE_ENERGISE at once
 #: monitor stops that hold only while their condition does (control.safety.UNLATCHED): the
 #: driver holds the knee then and assists again when they clear, latching nothing
@@ -112,22 +128,36 @@ class GuardConfig:
     stuck_reference_speed_rad_s: float = 0.2
     winding_limit_c: float = 120.0
     reset_holdoff_s: float = 1.0
+    #: the motion-against-torque check (:class:`TorqueResidual`): trips when the residual's
+    #: magnitude is over the bound (N m) for this many steps running; the observer's gain is a
+    #: first-order cut-off (Hz). See the README for how the bound was measured.
+    residual_bound_nm: float = 80.0
+    residual_steps: int = 3
+    residual_cutoff_hz: float = 40.0
+    #: ... judged only after this long of assist running (s): after a hold or a stop the
+    #: wearer's knee is off their own path and their torque pulls it back for seconds
+    residual_settle_s: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "knee_torque_limit_nm", "pinion_torque_limit_nm",
                      "current_limit_a", "torque_constant_nm_per_a", "ramp_s",
-                     "stale_floor_s", "winding_limit_c"):
+                     "stale_floor_s", "winding_limit_c", "residual_bound_nm",
+                     "residual_cutoff_hz"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"GuardConfig.{name} must be finite and > 0, got {v!r}")
         if not 0.0 < self.current_margin <= 1.0:
             raise ValueError(f"GuardConfig.current_margin must be in (0, 1], got "
                              f"{self.current_margin!r}")
-        for name in ("hold_kp_nm_per_rad", "hold_kd_nm_s_per_rad", "reset_holdoff_s"):
+        for name in ("hold_kp_nm_per_rad", "hold_kd_nm_s_per_rad", "reset_holdoff_s",
+                     "residual_settle_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"GuardConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if self.stale_periods < 1 or self.stuck_steps < 2:
             raise ValueError("GuardConfig.stale_periods must be >= 1 and stuck_steps >= 2")
+        if not (isinstance(self.residual_steps, int) and self.residual_steps >= 1):
+            raise ValueError(f"GuardConfig.residual_steps must be an int >= 1, got "
+                             f"{self.residual_steps!r}")
 
     @cached_property  # the config is frozen: computed once, read every period
     def stale_s(self) -> float:
@@ -162,8 +192,17 @@ class DriverGuard:
     :meth:`measured` with what the drive measured.
     """
 
-    def __init__(self, config: GuardConfig | None = None) -> None:
+    def __init__(self, config: GuardConfig | None = None, rows=None) -> None:
         self.config = config or GuardConfig()
+        #: the motion-against-torque check, with the knees' rows ``rows(k, q, qd)`` (see
+        #: :class:`TorqueResidual`); None without a model
+        self.residual = None if rows is None else TorqueResidual(
+            rows, self.config.residual_cutoff_hz)
+        self._res_over = 0
+        #: the most steps running the residual has been over its bound (a trip at
+        #: ``residual_steps``): the persistence's margin, in the diagnostics
+        self.residual_longest_over = 0
+        self._assist_since: float | None = None  # when the present run of ASSIST began
         self.latched: dict[str, bool] = {}  # reason -> de-energises at once
         self.detail: dict[str, str] = {}  # reason -> what was seen (writer names, ages)
         self.active: set[str] = set()  # the guard's own conditions seen since the last step
@@ -298,6 +337,26 @@ class DriverGuard:
             self.trip(now_s, "over_temperature", True,
                       f"winding at {max(winding_c):.1f} C")
 
+    def observe(self, now_s: float, qd, dt_s: float) -> None:
+        """The knee rates (2,) rad/s the encoders measured after a step of ``dt_s`` (s): the
+        motion against the torque applied in it (:class:`TorqueResidual`). Over
+        ``residual_bound_nm`` for ``residual_steps`` steps running trips ``torque_residual``
+        (an actuator fault: de-energise at once)."""
+        res = self.residual
+        r = None if res is None else res.end(qd, dt_s)
+        if r is None:
+            return
+        cfg = self.config
+        over = any(math.isfinite(x) and abs(x) > cfg.residual_bound_nm for x in r)
+        self._res_over = self._res_over + 1 if over else 0
+        self.residual_longest_over = max(self.residual_longest_over, self._res_over)
+        if self._res_over >= cfg.residual_steps:
+            shown = ", ".join("-" if not math.isfinite(x) else f"{x:+.1f}" for x in r)
+            self.trip(now_s, "torque_residual", True,
+                      f"measured motion inconsistent with the applied torque: residual "
+                      f"{shown} N m over the {cfg.residual_bound_nm:g} N m bound for "
+                      f"{self._res_over} steps")
+
     # output ----------------------------------------------------------------------------------
     def _encoder(self, now_s, q, reference_qd) -> bool:
         """False (and a trip) on a non-finite or stuck encoder."""
@@ -329,13 +388,14 @@ class DriverGuard:
         return GuardMode.ASSIST
 
     def step(self, now_s: float, q, qd, ratio, double_support: bool,
-             reference_qd=None) -> GuardOutput:
+             reference_qd=None, tick: int | None = None) -> GuardOutput:
         """The torque to apply this period.
 
         ``q``, ``qd``: the encoder's knee angles (rad) and rates (rad/s), (2,); ``ratio``: the
         present d knee / d pinion of each knee; ``double_support``: the wearer stands on both
         feet (the hold's ramp runs only then); ``reference_qd``: the reference knee rates, for
-        the stuck-encoder check.
+        the stuck-encoder check; ``tick``: the row of the model (the table's tick) for the
+        motion-against-torque check (:meth:`observe` after the step; None: not judged).
         """
         self.watchdog(now_s)
         encoder_ok = self._encoder(now_s, q, reference_qd)
@@ -378,6 +438,22 @@ class DriverGuard:
                      for t, c in zip(tau, caps))
         pinion = tuple(k * float(r) if c > 0 else 0.0 for k, r, c in zip(knee, ratio, caps))
         current = tuple(p / cfg.torque_constant_nm_per_a for p in pinion)
+        if self.residual is not None:
+            # judged while assisting only, and once assist has run ``residual_settle_s``:
+            # holding, released or off, the wearer's torque against the hold or on a limp
+            # knee, and for seconds after it their torque pulling the knee back onto their own
+            # path, are not bounded by what normal walking gives
+            if mode != GuardMode.ASSIST:
+                self._assist_since = None
+            elif self._assist_since is None:
+                self._assist_since = now_s
+            if mode == GuardMode.ASSIST and now_s - self._assist_since >= cfg.residual_settle_s \
+                    and tick is not None and encoder_ok \
+                    and math.isfinite(float(qd[0])) and math.isfinite(float(qd[1])):
+                self.residual.begin(tick, q, qd, knee)
+            else:
+                self.residual.clear()
+                self._res_over = 0
         self.mode = mode
         if self.active:
             self.last_active_s = now_s
@@ -404,8 +480,24 @@ class DriverGuard:
         before = sorted(self.latched)
         self.latched, self.detail = {}, {}
         self.hold_q, self.scale, self._stuck = None, 1.0, 0
+        self._res_over = 0
+        if self.residual is not None:
+            self.residual.clear()
         self.reset_message = f"reset from {', '.join(before) or 'nothing latched'}"
         return True, self.reset_message
+
+    def residual_summary(self) -> str:
+        """``p50=..,p99=..,p999=..,max=..,n=..,longest_over=..;bound=..``: the distribution of
+        the motion-against-torque residual's ``|r|`` so far (N m), the most steps running it
+        was over the bound, and the bound; empty without a model (the drivers'
+        ``/diagnostics`` value ``residual_nm``)."""
+        res = self.residual
+        if res is None:
+            return ""
+        p50, p99, p999 = res.quantiles()
+        return (f"p50={p50:.2f},p99={p99:.2f},p999={p999:.2f},max={res.max_abs_nm:.2f},"
+                f"n={res.n},longest_over={self.residual_longest_over};"
+                f"bound={self.config.residual_bound_nm:g}")
 
     def reasons(self) -> tuple[str, ...]:
         """The latched reasons, sorted."""

@@ -65,7 +65,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from ..control.assist import AssistController
-from ..control.drive import Drive, guard_config
+from ..control.drive import Drive, guard_config, knee_model
 from ..control.driver_guard import DriverGuard
 from ..control.gait_clock import PHASE_LABELS, GaitClock
 from ..control.loop import ControlLoop, DeadlineTimer, ObservationRing
@@ -275,7 +275,8 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
                           patient_kd_nm_s_per_rad=vp["patient_kd_nm_s_per_rad"])
         # the driver's limits, watchdog, deadman, latch and graded reaction: the same guard
         # the simulated driver node is a shell over, with the same parameters
-        drive = Drive(vp, table, DriverGuard(guard_config(vp)), plant,
+        rows = knee_model(body, gait, table, plant.knee_dynamics)  # the plant's folded rows
+        drive = Drive(vp, table, DriverGuard(guard_config(vp), rows), plant,
                       SensorFaults(vp, vp["fault_seed"]), partial(winding_step, motor),
                       np.full(2, motor.ambient_c))
         try:

@@ -162,6 +162,7 @@ class LoopObservation:
             key = (g.mode, g.reasons(), g.reset_message)
             detail = sorted(g.detail.items())
             latched = bool(g.latched)
+            residual = g.residual_summary()
         if key == self.last_driver_diag[0] and now - self.last_driver_diag[1] < 1.0:
             return
         self.last_driver_diag = (key, now)
@@ -172,7 +173,8 @@ class LoopObservation:
                     else DiagnosticStatus.ERROR if latched else DiagnosticStatus.WARN)
         st.message = mode.name
         st.values = [KeyValue(key="latched", value=",".join(reasons)),
-                     KeyValue(key="reset", value=reset_message)] + [
+                     KeyValue(key="reset", value=reset_message),
+                     KeyValue(key="residual_nm", value=residual)] + [
             KeyValue(key=r, value=v) for r, v in detail]
         d.header.stamp = self.get_clock().now().to_msg()
         p_diag.publish(d)

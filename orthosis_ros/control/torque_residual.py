@@ -1,0 +1,109 @@
+"""Measured knee motion against the applied torque (pure Python, no rclpy): a discrete
+generalized-momentum residual per knee (:class:`TorqueResidual`), which the driver's guard
+(:class:`orthosis_ros.control.driver_guard.DriverGuard`) judges against its bound.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["TorqueResidual"]
+
+
+class TorqueResidual:
+    """Measured knee motion against the applied torque: a discrete generalized-momentum
+    residual per knee (the observer of De Luca and Mattone, on the knees' rows).
+
+    The model is the knees' rows of the equations of motion at tick ``k`` (the other joints on
+    the reference), ``A q''_K = tau_applied + tau_ext - c``: ``rows(k, q, qd)`` gives ``A``
+    (2, 2), ``c`` (2,) at the measured knees and which knees the rows judge (in double support
+    only the rear knee: the front one's torque goes into the loop through both feet). With
+    ``A`` and ``c`` held over the step from the state at its start (as the driver's period),
+    the generalized momentum ``p = A q'`` changes by
+    ``A (q'_1 - q'_0) = dt (tau_applied - c + tau_ext)``; the residual
+
+        r_1 = r_0 + a (d - r_0),   d = A (q'_1 - q'_0) / dt + c - tau_applied,
+        a = 1 - exp(-2 pi f_c dt)
+
+    is the discrete form of De Luca's ``r' = K (tau_ext - r)``: ``r`` follows ``tau_ext``,
+    everything the knee received that the driver did not apply (the wearer's muscles, model
+    error, a fault), through a first-order lag of cut-off ``f_c``, from the measured rate
+    without differentiating the angle. ``r`` in N m (2,); NaN for a knee not judged.
+
+    Also kept: a histogram of ``|r|`` (0.25 N m bins to 1000 N m) for the distribution the
+    bound is set from (:meth:`quantiles`).
+    """
+
+    BIN_NM = 0.25
+    N_BINS = 4000
+
+    def __init__(self, rows, cutoff_hz: float) -> None:
+        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
+            raise ValueError(f"cutoff_hz must be finite and > 0, got {cutoff_hz!r}")
+        self.rows, self.cutoff_hz = rows, float(cutoff_hz)
+        self.r = [0.0, 0.0]
+        self.judged = (False, False)
+        self._pending = None  # (A, c, observed, tau, qd) of the step in progress
+        self.hist = [0] * self.N_BINS
+        self.n = 0
+        self.max_abs_nm = 0.0
+
+    def clear(self) -> None:
+        """Forget the filter state and the step in progress (a reset, a restart)."""
+        self.r, self.judged, self._pending = [0.0, 0.0], (False, False), None
+
+    def begin(self, k: int, q, qd, tau_applied) -> None:
+        """A step from the measured state ``q`` (rad), ``qd`` (rad/s) at tick ``k`` under the
+        knee torques ``tau_applied`` (N m), each (2,)."""
+        A, c, observed = self.rows(k, q, qd)
+        (a00, a01), (a10, a11) = (float(x) for x in A[0]), (float(x) for x in A[1])
+        self._pending = ((a00, a01, a10, a11), (float(c[0]), float(c[1])),
+                         (bool(observed[0]), bool(observed[1])),
+                         (float(tau_applied[0]), float(tau_applied[1])),
+                         (float(qd[0]), float(qd[1])))
+
+    def end(self, qd, dt_s: float):
+        """The step is done: ``qd`` (2,) rad/s measured after ``dt_s`` (s). Returns the
+        residual (2,) N m, NaN for a knee not judged, or None without a step begun."""
+        if self._pending is None or not (math.isfinite(dt_s) and dt_s > 0):
+            self._pending = None
+            return None
+        (a00, a01, a10, a11), (c0, c1), obs, (t0, t1), (v0, v1) = self._pending
+        self._pending = None
+        w0, w1 = float(qd[0]), float(qd[1])
+        if not (math.isfinite(w0) and math.isfinite(w1)):
+            return None
+        x0, x1 = (w0 - v0) / dt_s, (w1 - v1) / dt_s
+        if obs[0] and obs[1]:  # single support: the coupled rows
+            d = (a00 * x0 + a01 * x1 + c0 - t0, a10 * x0 + a11 * x1 + c1 - t1)
+        else:  # one knee's own row (the other is held by the loop)
+            d = (a00 * x0 + c0 - t0, a11 * x1 + c1 - t1)
+        a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt_s)
+        out = []
+        for i in (0, 1):
+            if not obs[i]:
+                self.r[i] = 0.0  # judged again from its next single-support step
+                out.append(math.nan)
+                continue
+            self.r[i] += a * (d[i] - self.r[i])  # from 0 when judged again
+            m = abs(self.r[i])
+            self.hist[min(int(m / self.BIN_NM), self.N_BINS - 1)] += 1
+            self.n += 1
+            self.max_abs_nm = max(self.max_abs_nm, m)
+            out.append(self.r[i])
+        self.judged = obs
+        return out
+
+    def quantiles(self, ps=(0.5, 0.99, 0.999)) -> list[float]:
+        """Quantiles of ``|r|`` (N m, the bins' upper edges) over every judged knee-step."""
+        out = []
+        for p in ps:
+            need, acc = p * self.n, 0
+            for i, h in enumerate(self.hist):
+                acc += h
+                if acc >= need and self.n:
+                    out.append((i + 1) * self.BIN_NM)
+                    break
+            else:
+                out.append(math.nan)
+        return out
