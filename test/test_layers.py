@@ -162,8 +162,6 @@ LONG_MODULES: dict[str, str] = {
                          "kernel (numpy or compiled); its points, config and check are apart",
     "ros/param_file.py": "one idea: a ros2 params file read as rcl reads it and checked "
                          "against the nodes' tables before anything starts",
-    "nodes/sim_driver.py": "PENDING A SPLIT: not one idea (lifecycle shell, plant stepping, "
-                           "wearer, faults); the fail-safe branch (issue 15) still edits it",
 }
 
 

@@ -63,21 +63,19 @@ measured rates after it (``DriverGuard.observe``).
 from __future__ import annotations
 
 import collections
-import dataclasses
 import time
 
 import numpy as np
-import yaml
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
-from ..control.driver_guard import DriverGuard, GuardMode
+from ..control.driver_guard import DriverGuard
 from ..control.drive import guard_config, knee_model
-from ..core.reference import KNEE_INDEX, pinion_columns, reference_table
+from ..core.reference import KNEE_INDEX, reference_table
 from ..core import fourbar as fb
 from ..core.body import load_body
 from ..core.device import dressed_body, load_device_option
@@ -96,6 +94,8 @@ from ..ros.params import ParamSpec, config_path, declare_all
 from ..ros.graph import add_connections_service
 from ..ros.node_help import exit_for_help
 from ..ros.spin import run_node
+from .driver_reports import DriverReports
+from .driver_takeup import DriverDesignTakeUp
 
 CONTACT_LABELS = ("stamp_s", "heel_right", "toe_right", "heel_left", "toe_left")
 TRUTH_LABELS = ("stamp_sec", "stamp_nanosec", "t_s", "phase", "cadence_hz", "phase_accel_hz_s")
@@ -183,10 +183,9 @@ FIXED_WHEN_CONFIGURED = ("body_file", "gait_file", "mechanism_file", "wearer",
 _PATIENT = {"patient_share": "patient_share", "patient_kp_nm_per_rad": "patient_kp",
             "patient_kd_nm_s_per_rad": "patient_kd"}
 
-_STALE = ("stale_command", "stale_reference")
 
 
-class SimDriver(LifecycleNode):
+class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_driver", **kwargs)
         self.plant = None
@@ -503,43 +502,6 @@ class SimDriver(LifecycleNode):
                                                                           np.zeros(2), now)))
         self._publish_diagnostics(now)
 
-    def prepare_design(self, design: fb.FourBarDesign) -> tuple:
-        """The table for ``design`` (safe on a worker: reads, never writes, the current one);
-        ValueError if it does not assemble over the whole gait cycle."""
-        tb = self.table  # only the pinion columns depend on the four-bar (as the controller's)
-        ratio, speed, valid = pinion_columns(design, tb.q, tb.qd, tb.qdd, tb.knee_torque_nm)
-        table = dataclasses.replace(tb, dknee_dpinion=ratio, pinion_speed_rad_s=speed,
-                                    valid=valid)
-        if not table.valid.all():
-            raise ValueError("the four-bar does not assemble over the whole gait cycle")
-        return table, design
-
-    def take_up(self, design: fb.FourBarDesign) -> None:
-        """Switch the transmission to ``design`` now; ValueError (and no change) if it does
-        not assemble over the whole gait cycle."""
-        # the required knee torques do not depend on the four-bar: the plant keeps its table
-        self.table, self.mechanism = self.prepare_design(design)
-
-    def _swap_design(self) -> None:
-        done = self.takeup.poll() if self.takeup is not None else None
-        if done is None:
-            return
-        if done.error is not None:
-            self.get_logger().error(f"{DESIGN_TOPIC} refused: {done.error}")
-            return
-        self.table, self.mechanism = done.built
-        self.get_logger().info(f"took up mechanism from {DESIGN_TOPIC} (built in "
-                               f"{done.build_s * 1e3:.0f} ms on {done.build_thread})")
-
-    def _on_design_yaml(self, msg: String) -> None:
-        if self.plant is None:
-            return
-        try:
-            # built on the worker, swapped in at the next reference tick (ros/takeup.py)
-            self.takeup.submit(fb.from_mapping(yaml.safe_load(msg.data)))
-        except (ValueError, yaml.YAMLError) as exc:
-            self.get_logger().error(f"{DESIGN_TOPIC} refused: {exc}")
-
     def _advance(self, t_cycle: float, stamp) -> None:
         """One plant step at ``t_cycle`` under the guard's output."""
         p = self.p
@@ -590,64 +552,6 @@ class SimDriver(LifecycleNode):
                 continue
             self.pub_motor.publish(motor)
             self.pub_js.publish(js)
-
-    def _status(self, out, device, patient, now, pinion=np.zeros(2), current=np.zeros(2)):
-        """driver/status values (:data:`STATUS_LABELS`); ``out`` None: no step yet."""
-        g = self.guard
-        mode = g.level() if out is None else out.mode
-        caps = (0.0, 0.0) if out is None else out.knee_cap_nm
-        zero = mode != GuardMode.ASSIST and mode != GuardMode.HOLD
-        return (float(any(r in g.latched for r in _STALE)), float(zero),
-                *self.winding_c.tolist(), *device.tolist(), *patient.tolist(), float(mode),
-                float(bool(g.latched)), float(any(g.latched.values())),
-                float(now - g.last_active_s <= 1.0 / self.p["rate_hz"]),
-                *pinion.tolist(), *current.tolist(), *caps, g.scale,
-                float(g.heartbeat_seq or 0))
-
-    def _encoder(self):
-        """The encoder's knee angles and rates (the injected faults applied)."""
-        p = self.p
-        q, qd = self.plant.q.copy(), self.plant.qd.copy()
-        if self.wearer is not None:  # the wearer's encoders: noise, quantisation, delay
-            q = np.asarray(self.wearer.sense_knees(self.wearer.t_s), dtype=float)
-        if p["fault_encoder_stuck"]:
-            if self.stuck_q is None:
-                self.stuck_q = (q, qd)
-            q, qd = self.stuck_q[0].copy(), self.stuck_q[1].copy()
-        else:
-            self.stuck_q = None
-        if p["fault_encoder_slip_rad_s"]:  # one period's slip per reading, kept
-            self.slip_rad += p["fault_encoder_slip_rad_s"] / p["rate_hz"]
-            qd = qd + p["fault_encoder_slip_rad_s"]
-        q = q + (p["fault_encoder_offset_rad"] + self.slip_rad)
-        if p["fault_encoder_noise_rad"] > 0:
-            q = q + self.rng.normal(0.0, p["fault_encoder_noise_rad"], 2)
-        if p["fault_encoder_nan"]:
-            q = np.full(2, np.nan)
-        return q, qd
-
-    def _publish_diagnostics(self, now: float) -> None:
-        """The guard's mode, latch and what it saw: on change, and once a second."""
-        g = self.guard
-        key = (g.mode, g.reasons(), g.reset_message)
-        if key == self.last_diag[0] and now - self.last_diag[1] < 1.0:
-            return
-        self.last_diag = (key, now)
-        st = self.msg_diag.status[0]
-        st.level = (DiagnosticStatus.OK if g.mode == GuardMode.ASSIST and not g.latched
-                    else DiagnosticStatus.ERROR if g.latched else DiagnosticStatus.WARN)
-        st.message = g.mode.name
-        st.values = [KeyValue(key="latched", value=",".join(g.reasons())),
-                     KeyValue(key="reset", value=g.reset_message),
-                     # the stale-input margin: each input's largest age so far, and the limit
-                     KeyValue(key="max_input_age_s", value=",".join(
-                         f"{k}={v:.4f}" for k, v in sorted(g.max_age_s.items()))
-                         + f";limit={g.config.stale_s:.4f}"),
-                     # the motion-against-torque residual's |r| so far, and its bound
-                     KeyValue(key="residual_nm", value=g.residual_summary())] + [
-            KeyValue(key=r, value=d) for r, d in sorted(g.detail.items())]
-        self.msg_diag.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(self.msg_diag)
 
     def _step_wearer(self, stamp, dt: float, device) -> float:
         """Advance the wearer to ``stamp`` (the clock: the wearer's time is the time since the

@@ -1,0 +1,60 @@
+"""The simulated driver's take-up of a published design (:class:`DriverDesignTakeUp`, a part
+of :class:`orthosis_ros.nodes.sim_driver.SimDriver`): the transmission's table for a new
+four-bar built on a worker (:mod:`orthosis_ros.ros.takeup`) and swapped in at a reference
+tick; a design that does not assemble over the whole cycle is refused by name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import yaml
+from std_msgs.msg import String
+
+from ..core import fourbar as fb
+from ..core.reference import pinion_columns
+from ..ros.topics import DESIGN_TOPIC
+
+__all__ = ["DriverDesignTakeUp"]
+
+
+class DriverDesignTakeUp:
+    """Design take-up methods of the simulated driver (a mixin over its ``table``,
+    ``mechanism``, ``plant`` and ``takeup``)."""
+
+    def prepare_design(self, design: fb.FourBarDesign) -> tuple:
+        """The table for ``design`` (safe on a worker: reads, never writes, the current one);
+        ValueError if it does not assemble over the whole gait cycle."""
+        tb = self.table  # only the pinion columns depend on the four-bar (as the controller's)
+        ratio, speed, valid = pinion_columns(design, tb.q, tb.qd, tb.qdd, tb.knee_torque_nm)
+        table = dataclasses.replace(tb, dknee_dpinion=ratio, pinion_speed_rad_s=speed,
+                                    valid=valid)
+        if not table.valid.all():
+            raise ValueError("the four-bar does not assemble over the whole gait cycle")
+        return table, design
+
+    def take_up(self, design: fb.FourBarDesign) -> None:
+        """Switch the transmission to ``design`` now; ValueError (and no change) if it does
+        not assemble over the whole gait cycle."""
+        # the required knee torques do not depend on the four-bar: the plant keeps its table
+        self.table, self.mechanism = self.prepare_design(design)
+
+    def _swap_design(self) -> None:
+        done = self.takeup.poll() if self.takeup is not None else None
+        if done is None:
+            return
+        if done.error is not None:
+            self.get_logger().error(f"{DESIGN_TOPIC} refused: {done.error}")
+            return
+        self.table, self.mechanism = done.built
+        self.get_logger().info(f"took up mechanism from {DESIGN_TOPIC} (built in "
+                               f"{done.build_s * 1e3:.0f} ms on {done.build_thread})")
+
+    def _on_design_yaml(self, msg: String) -> None:
+        if self.plant is None:
+            return
+        try:
+            # built on the worker, swapped in at the next reference tick (ros/takeup.py)
+            self.takeup.submit(fb.from_mapping(yaml.safe_load(msg.data)))
+        except (ValueError, yaml.YAMLError) as exc:
+            self.get_logger().error(f"{DESIGN_TOPIC} refused: {exc}")
