@@ -195,6 +195,7 @@ class MeasuredKneeDynamics:
         # row, that made this constructor O(n^2): 5.9 s at 2 kHz)
         stance = np.asarray(table.stance_right, dtype=bool)
         doubles = np.asarray(table.double_support, dtype=bool)
+        kinds = []
         for k in range(table.q.shape[0]):
             double = bool(doubles[k])
             smooth = double and share is not None
@@ -209,6 +210,7 @@ class MeasuredKneeDynamics:
                     self._trees[right][1])
                 self._couple[k] = (float(share[k]), patches[k], signs, world)
             kind = "front" if front_rows[k] else ("smooth" if smooth else double)
+            kinds.append((bool(stance[k]), kind))
             L, c0, wI, S, D, tree, lift = self._cases[(bool(stance[k]), kind)]
             if base is not None or front_rows[k]:
                 c0 = c0 + lift @ b_lin[k]
@@ -222,9 +224,12 @@ class MeasuredKneeDynamics:
             rows.append((theta0, omega0, tree.A @ table.qdd[k] + b_acc[k], L, c0, wI, S, D,
                          len(wI)))
         self._rows = rows
+        self._kinds = kinds
+        self._fold_rows(share)
 
-    def knee_torque(self, k: int, knee_q_rad, knee_qd_rad_s) -> NDArray[np.float64]:
-        """Required knee torques (2,) [right, left] at tick ``k`` and the measured knees."""
+    def _knee_torque_unfolded(self, k: int, knee_q_rad, knee_qd_rad_s) -> NDArray[np.float64]:
+        """:meth:`knee_torque` by the per-chain equations of the class notes, unfolded: the
+        reference the folded path is tested against (not used per tick)."""
         theta0, omega0, alpha, L, c0, wI, S, D, n_chains = self._rows[k]
         theta = theta0 + D @ knee_q_rad
         omega = omega0 + D @ knee_qd_rad_s
@@ -282,21 +287,10 @@ class MeasuredKneeDynamics:
         return signs[:, None] * share * (1 - share) * g_cols[None, :]
 
 
-    def knee_rows(self, k: int, knee_q_rad, knee_qd_rad_s, *, couple_slope: bool = True
-                  ) -> tuple[NDArray, NDArray]:
-        """Knee rows ``tau_K = A q''_K + c`` at tick ``k`` and the measured knees.
-
-        ``A`` (2, 2) is the derivative of :meth:`knee_torque` by the knee accelerations (in
-        single support the knee block ``M_KK`` of :func:`.dynamics.equations_of_motion`),
-        ``c`` (2,) the rest (``h_K + M_KO q''_O`` there): the torques are affine in the knee
-        accelerations, the other joints' accelerations being the row's.
-
-        ``couple_slope=False`` leaves the feet's centre-of-pressure couple (smooth load
-        sharing in double support) out of ``A``: it is taken at the row's accelerations, in
-        ``c``. The couple's dependence on the accelerations (through the ZMP) is the load
-        distribution's, not inertia, and mid-way through double support it can make a knee's
-        ``A`` negative; the simulated plant integrates with the inertia alone.
-        """
+    def _knee_rows_unfolded(self, k: int, knee_q_rad, knee_qd_rad_s, *,
+                            couple_slope: bool = True) -> tuple[NDArray, NDArray]:
+        """:meth:`knee_rows` by the per-chain equations of the class notes, unfolded: the
+        reference the folded path is tested against (not used per tick)."""
         theta0, omega0, alpha, L, c0, wI, S, D, n_chains = self._rows[k]
         theta = theta0 + D @ knee_q_rad
         omega = omega0 + D @ knee_qd_rad_s
@@ -318,11 +312,176 @@ class MeasuredKneeDynamics:
         if k in self._couple:
             if couple_slope:
                 out = out + self._couple_value(k, cs, sn, alpha, pr)
-            else:  # the couple at the row's accelerations, in c only (see the docstring)
+            else:  # the couple at the row's accelerations, in c only (see knee_rows)
                 out[:, :1] = out[:, :1] + self._couple_value(k, cs, sn, alpha, pr[:, :1])
         A = out[:, 1:]
         qdd0, qdd1 = self._qdd_knee[k]
         return A, out[:, 0] - A[:, 0] * qdd0 - A[:, 1] * qdd1
+
+    def knee_rows(self, k: int, knee_q_rad, knee_qd_rad_s, *, couple_slope: bool = True
+                  ) -> tuple[NDArray, NDArray]:
+        """Knee rows ``tau_K = A q''_K + c`` at tick ``k`` and the measured knees.
+
+        ``A`` (2, 2) is the derivative of :meth:`knee_torque` by the knee accelerations (in
+        single support the knee block ``M_KK`` of :func:`.dynamics.equations_of_motion`),
+        ``c`` (2,) the rest (``h_K + M_KO q''_O`` there): the torques are affine in the knee
+        accelerations, the other joints' accelerations being the row's.
+
+        ``couple_slope=False`` leaves the feet's centre-of-pressure couple (smooth load
+        sharing in double support) out of ``A``: it is taken at the row's accelerations, in
+        ``c``. The couple's dependence on the accelerations (through the ZMP) is the load
+        distribution's, not inertia, and mid-way through double support it can make a knee's
+        ``A`` negative; the simulated plant integrates with the inertia alone.
+
+        Folded (:meth:`_fold_rows`): the same equations as :meth:`_knee_rows_unfolded`.
+        """
+        base, big, alpha2, d2, T, weights, e0, e12, alpha2_ref, e0_ref, gvec = self._fast[k]
+        n2 = 2 * len(SEGMENTS)
+        ang = base + big @ np.concatenate((knee_q_rad, knee_qd_rad_s))
+        s = np.sin(ang[:2 * n2])  # [cos; sin] then [-sin; cos] (see _fold_rows)
+        f, fp = s[:n2], s[n2:]
+        w2 = ang[2 * n2:]
+        w2 = w2 * w2
+        # d[P; R]/d q''_K (columns 1-2)
+        pr12 = fp[:, None] * d2
+        G = f @ T
+        if weights is not None:
+            G = weights @ G.reshape(2, -1)
+        G = G.reshape(2, -1)
+        Gm = G[:, :n2]
+        g0 = G[:, n2:] @ gvec  # gravity and (rollover) the root tip's acceleration
+        A = Gm @ pr12 + e12
+        if k not in self._couple:
+            # c at zero knee accelerations directly (see _fold_rows)
+            return A, Gm @ (fp * alpha2 - f * w2) + g0 + e0
+        # the feet's couple needs [P; R] at the row's accelerations
+        pr0 = fp * alpha2_ref - f * w2
+        tau0 = Gm @ pr0 + g0 + e0_ref
+        alpha = self._rows[k][2]
+        cs, sn = f[:n2 // 2], f[n2 // 2:]
+        if couple_slope:
+            cv = self._couple_value(k, cs, sn, alpha, np.column_stack((pr0, pr12)))
+            tau0 = tau0 + cv[:, 0]
+            A = A + cv[:, 1:]
+        else:  # the couple at the row's accelerations, in c only (see above)
+            tau0 = tau0 + self._couple_value(k, cs, sn, alpha, pr0[:, None])[:, 0]
+        qdd0, qdd1 = self._qdd_knee[k]
+        return A, tau0 - A[:, 0] * qdd0 - A[:, 1] * qdd1
+
+    def knee_torque(self, k: int, knee_q_rad, knee_qd_rad_s) -> NDArray[np.float64]:
+        """Required knee torques (2,) [right, left] at tick ``k`` and the measured knees.
+
+        Folded (:meth:`_fold_rows`): the same equations as :meth:`_knee_torque_unfolded`.
+        """
+        base, big, _, _, T, weights, _, _, alpha2_ref, e0_ref, gvec = self._fast[k]
+        n2 = 2 * len(SEGMENTS)
+        ang = base + big @ np.concatenate((knee_q_rad, knee_qd_rad_s))
+        s = np.sin(ang[:2 * n2])
+        f, fp = s[:n2], s[n2:]
+        w2 = ang[2 * n2:]
+        pr0 = fp * alpha2_ref - f * (w2 * w2)
+        G = f @ T
+        if weights is not None:
+            G = weights @ G.reshape(2, -1)
+        G = G.reshape(2, -1)
+        tau = G[:, :n2] @ pr0 + G[:, n2:] @ gvec + e0_ref
+        if k in self._couple:
+            tau = tau + self._couple_value(k, f[:n2 // 2], f[n2 // 2:], self._rows[k][2],
+                                           pr0[:, None])[:, 0]
+        return tau
+
+    def _fold_rows(self, share) -> None:
+        """The constants of :meth:`knee_rows` and :meth:`knee_torque` folded per load case and
+        per tick.
+
+        With ``f = [cos theta; sin theta]`` (18,) and ``[P; R]`` (18, 3) as in the class notes
+        (column 0 the state's, columns 1-2 the derivatives by the knee accelerations),
+        ``tau = G(f) [P; R] + g(f) + E``: ``[G g] = f @ T`` is linear in ``f`` (``T``, per
+        load case, sums each chain's ``select^T diag(cos) L_V - select^T diag(sin) L_U`` and
+        the constants the same way), ``E`` is the inertia term
+        ``select^T diag(w I) [theta'' | D]`` of the tick. The constants are three columns:
+        gravity and, with rollover contact, the root tip's acceleration ``(x'', y'')`` (the
+        lift), weighted per tick by ``[1, x'', y'']``. Smooth load sharing (and the
+        front-rooted rows of ``root_at_load``) scales the two chains' select rows by the
+        tick's shares, so ``T`` is their share-weighted sum. ``c`` is the torque at zero knee
+        accelerations: the same form with the row's ``theta''`` less the knees' part. The
+        feet's centre-of-pressure couple stays :meth:`_couple_value`, on the folded
+        ``[P; R]``. One tick is then about fifteen fixed-size numpy operations instead of
+        thirty.
+        """
+        nseg = len(SEGMENTS)
+        half = np.pi / 2
+
+        def fold(L, consts, S, nc):
+            # consts (2 nc nseg, r): the constant columns of [U; V]
+            r = consts.shape[1]
+            T = np.zeros((2 * nseg, 2, 2 * nseg + r))
+            for c in range(nc):
+                u = slice(2 * c * nseg, (2 * c + 1) * nseg)
+                v = slice((2 * c + 1) * nseg, (2 * c + 2) * nseg)
+                sc = S[c * nseg:(c + 1) * nseg]  # (9, 2)
+                T[:nseg, :, :2 * nseg] += sc[:, :, None] * L[v][:, None, :]
+                T[:nseg, :, 2 * nseg:] += sc[:, :, None] * consts[v][:, None, :]
+                T[nseg:, :, :2 * nseg] -= sc[:, :, None] * L[u][:, None, :]
+                T[nseg:, :, 2 * nseg:] -= sc[:, :, None] * consts[u][:, None, :]
+            return T.reshape(2 * nseg, -1)
+
+        def shared(kind) -> bool:
+            # the two trees' select rows weighted per tick by the shares
+            return kind in ("smooth", "front")
+
+        folded = {}
+        for key, (L, c0, wI, S, D, tree, lift) in self._cases.items():
+            nc = len(wI)
+            consts = np.column_stack((c0, lift))
+            # theta + pi/2 (cos), theta (sin), theta + pi (-sin), theta + pi/2 (cos), omega x 2
+            big = np.zeros((6 * nseg, 4))
+            big[:4 * nseg, :2] = np.vstack([D] * 4)
+            big[4 * nseg:, 2:] = np.vstack([D] * 2)
+            if shared(key[1]):
+                # per chain, unscaled: the tick's shares weight the two folds
+                T = np.hstack([fold(L[c * 2 * nseg:(c + 1) * 2 * nseg],
+                                    consts[c * 2 * nseg:(c + 1) * 2 * nseg],
+                                    S[c * nseg:(c + 1) * nseg], 1) for c in range(nc)])
+            else:
+                T = fold(L, consts, S, nc)
+            # the inertia term's map select^T diag(w I), per chain (shared: the shares weight)
+            M = [S[c * nseg:(c + 1) * nseg].T * wI[c] for c in range(nc)]
+            folded[key] = (big, np.vstack([D, D]), T, M if shared(key[1]) else [sum(M)], D)
+        offset = np.concatenate([np.full(nseg, half), np.zeros(nseg), np.full(nseg, np.pi),
+                                 np.full(nseg, half)])
+        # per tick, vectorised over the ticks of each load case (a loop of small numpy calls
+        # per tick took seconds at 2 kHz)
+        n = len(self._rows)
+        theta0 = np.array([r[0] for r in self._rows]).reshape(n, nseg)
+        omega0 = np.array([r[1] for r in self._rows]).reshape(n, nseg)
+        alpha = np.array([r[2] for r in self._rows]).reshape(n, nseg)
+        qdd = np.array(self._qdd_knee).reshape(n, 2)
+        base = np.hstack([np.tile(theta0, 4) + offset, omega0, omega0])
+        alpha2 = np.hstack([alpha, alpha])
+        keys = self._kinds
+        gvec = np.column_stack((np.ones(n), self._base_lin))
+        e0, e12 = np.empty((n, 2)), np.empty((n, 2, 2))
+        alpha2c = np.empty_like(alpha2)
+        for key in set(keys):
+            idx = np.array([k for k in range(n) if keys[k] == key])
+            _, d2, _, M, D = folded[key]
+            w = (np.column_stack([share[idx], 1.0 - share[idx]]) if shared(key[1])
+                 else np.ones((idx.size, 1)))
+            # E = sum_c w_c M_c [alpha | D]: column 0 per tick, columns 1-2 per tick's shares
+            e0[idx] = sum(w[:, c:c + 1] * (alpha[idx] @ Mc.T) for c, Mc in enumerate(M))
+            e12[idx] = sum(w[:, c, None, None] * (Mc @ D) for c, Mc in enumerate(M))
+            # c = tau at zero knee accelerations: the row's alpha less the knees' part (and
+            # the inertia term's), so no A q''_K,ref is taken off per tick
+            alpha2c[idx] = alpha2[idx] - qdd[idx] @ d2.T
+        e0c = e0 - np.einsum("nij,nj->ni", e12, qdd)
+        fast = []
+        for k in range(n):
+            big, d2, T, _, _ = folded[keys[k]]
+            weights = (np.array([share[k], 1.0 - share[k]]) if shared(keys[k][1]) else None)
+            fast.append((base[k], big, alpha2c[k], d2, T, weights, e0c[k], e12[k], alpha2[k],
+                         e0[k], gvec[k]))
+        self._fast = fast
 
 
 def _world_map(tree) -> NDArray:
