@@ -59,7 +59,8 @@ class MeasuredKneeDynamics:
     measured ones (the knee accelerations stay the reference ones), as in
     :func:`core_knee_torque`. Per load case (right/left stance, single/double support) every
     constant of the core's equations is folded into one matrix at start-up, so a tick is a dozen
-    fixed-size numpy operations (~15 us) instead of the core's ~2 ms on one sample.
+    fixed-size numpy operations (10-30 us, :meth:`_fold_rows`) instead of the core's ~2 ms on
+    one sample.
 
     Notes
     -----
@@ -285,7 +286,6 @@ class MeasuredKneeDynamics:
         else:
             g_cols = f_y * (x[1] - x[0])
         return signs[:, None] * share * (1 - share) * g_cols[None, :]
-
 
     def _knee_rows_unfolded(self, k: int, knee_q_rad, knee_qd_rad_s, *,
                             couple_slope: bool = True) -> tuple[NDArray, NDArray]:
