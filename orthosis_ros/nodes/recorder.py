@@ -44,14 +44,14 @@ def exact_cdr(data: bytes, cls: type) -> bytes:
     A multi-mode run's /diagnostics arrived with 3 zero bytes past the message (228 B for a
     225 B DiagnosticArray) that the encapsulation's padding bits did not declare; a bag must
     hold the message's bytes only. Anything else (not decodable, non-zero tail) is kept as is.
+    The length is read from the bytes (:func:`orthosis_ros.ros.cdr.cdr_length`): the message
+    was deserialized for it before, about a quarter of a 500 Hz bringup's recorder CPU.
     """
-    from rclpy.serialization import deserialize_message
-
-    from ..ros.cdr import cdr_size
+    from ..ros.cdr import cdr_length
 
     try:
-        n = cdr_size(deserialize_message(data, cls))
-    except Exception:  # not this type's CDR: record what came
+        n = cdr_length(data, cls)
+    except (ValueError, TypeError):  # not this type's CDR: record what came
         return data
     if n < len(data) and not any(data[n:]):
         return data[:n]

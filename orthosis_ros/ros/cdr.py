@@ -15,10 +15,11 @@ import json
 import os
 from pathlib import Path
 import re
+import struct
 import sys
 from typing import Any
 
-__all__ = ["cdr_size", "message_class", "message_definition", "serialize_cdr", "type_hash",
+__all__ = ["cdr_length", "cdr_size", "message_class", "message_definition", "serialize_cdr", "type_hash",
            "type_name_of"]
 
 
@@ -243,6 +244,96 @@ def _walker(cls: type, record: bool = False):
 def cdr_size(msg: Any) -> int:
     """Length in bytes of ``msg`` as XCDR1 little-endian CDR, the 4-byte header included."""
     return 4 + _walker(type(msg))(msg, 0, None)
+
+
+_byte_walkers: dict[type, Any] = {}
+
+
+def _byte_walker(cls: type):
+    """A generated function ``(buf, pos, u32) -> pos``: the position after a ``cls`` whose CDR
+    starts at ``pos`` (relative to the data start, after the 4-byte header) in ``buf``, read
+    from the bytes alone: the same rules as :func:`_walker`, with every string and sequence
+    length read where the message object's ``len`` was taken (``u32(buf, offset)`` unpacks one
+    uint32 in the buffer's byte order). No message is built."""
+    walker = _byte_walkers.get(cls)
+    if walker is not None:
+        return walker
+    fields = list(cls.get_fields_and_field_types().items())
+    lines = ["def walk(b, pos, u32):"]
+    env: dict[str, Any] = {}
+
+    def align(n: int, indent: str) -> None:
+        if n > 1:
+            lines.append(f"{indent}pos += -pos & {n - 1}")
+
+    def string(size: int, indent: str) -> None:
+        align(4, indent)
+        lines.append(f"{indent}pos += 4 + {'' if size == 1 else '4 * '}u32(b, 4 + pos)[0]")
+
+    if not fields:  # rosidl gives empty structs one uint8 member
+        lines.append("    return pos + 1")
+    for index, (_name, field_type) in enumerate(fields):
+        kind, size, elem_align = _field_kind(field_type)
+        array = _ARRAY.match(field_type)
+        count = int(array.group(2)) if array and not _SEQUENCE.match(field_type) else None
+        if kind == _K_PRIM:
+            align(elem_align, "    ")
+            lines.append(f"    pos += {size}")
+        elif kind in (_K_STR, _K_WSTR):
+            string(1 if kind == _K_STR else 4, "    ")
+        elif kind == _K_STRUCT:
+            env[f"w{index}"] = _byte_walker(_nested_class(field_type))
+            lines.append(f"    pos = w{index}(b, pos, u32)")
+        else:
+            if count is None:  # a sequence: its uint32 length first
+                align(4, "    ")
+                lines.append("    n = u32(b, 4 + pos)[0]")
+                lines.append("    pos += 4")
+            else:
+                lines.append(f"    n = {count}")
+            if kind in (_K_PRIM_SEQ, _K_PRIM_ARR):
+                lines.append("    if n:")
+                align(min(size, 8), "        ")
+                lines.append(f"        pos += {size} * n")
+            elif kind == _K_STR_SEQ:
+                lines.append("    for _ in range(n):")
+                string(size, "        ")
+            else:
+                env[f"w{index}"] = _byte_walker(_nested_class(field_type))
+                lines.append("    for _ in range(n):")
+                lines.append(f"        pos = w{index}(b, pos, u32)")
+    if fields:
+        lines.append("    return pos")
+    exec("\n".join(lines), env)  # noqa: S102 - source built above from the type's own fields
+    walker = env["walk"]
+    _byte_walkers[cls] = walker
+    return walker
+
+
+_U32 = {0: struct.Struct(">I").unpack_from, 1: struct.Struct("<I").unpack_from}
+
+
+def cdr_length(data: bytes, cls: type) -> int:
+    """Length in bytes of the ``cls`` message whose serialized form (4-byte XCDR1 header
+    included) starts ``data``, read from the bytes without deserializing them: what
+    :func:`cdr_size` of the deserialized message gives, at a fraction of the cost (the
+    recorder calls it for every message that may carry undeclared trailing bytes).
+
+    Raises
+    ------
+    ValueError
+        ``data`` is shorter than the message it starts with, or not CDR (the header's
+        representation identifier is not plain CDR, big or little endian).
+    """
+    if len(data) < 4 or data[0] != 0 or data[1] not in _U32:
+        raise ValueError(f"not plain CDR: header {bytes(data[:4]).hex()}")
+    try:
+        n = 4 + _byte_walker(cls)(data, 0, _U32[data[1]])
+    except struct.error:
+        raise ValueError(f"{len(data)} B end inside a {type_name_of(cls)}") from None
+    if n > len(data):
+        raise ValueError(f"{len(data)} B end inside a {type_name_of(cls)} of {n} B")
+    return n
 
 
 _serialize_message = None
