@@ -142,3 +142,38 @@ def test_float64_array_writer_bytes_are_the_serializers(labels):
     assert list(deserialize_message(buf, Float64MultiArray).data) == values
     with pytest.raises(ValueError, match='one label per value'):
         Float64ArrayWriter([])
+
+
+def _float_arrays():
+    from std_msgs.msg import MultiArrayDimension
+    for dims, n in itertools.product(([], ['values'], ['', 'abc', 'rows_é']), (0, 1, 13)):
+        m = Float64MultiArray()
+        m.layout.dim = [MultiArrayDimension(label=d, size=n, stride=n) for d in dims]
+        m.layout.data_offset = 3 if dims else 0
+        m.data = RNG.normal(size=n).tolist()
+        yield m
+
+
+@pytest.mark.parametrize('serializer', ['rclpy', 'rosbags_le', 'rosbags_be'])
+def test_float64_array_values_and_float64_equal_the_message(serializer):
+    from std_msgs.msg import Float64
+
+    from orthosis_ros.ros.cdr_fields import float64_array_values, float64_value
+
+    def raw(m, typename):
+        if serializer == 'rclpy':
+            return serialize_message(m)
+        return _rosbags_bytes(m, typename, serializer == 'rosbags_le')
+
+    for m in _float_arrays():
+        got = float64_array_values(raw(m, 'std_msgs/msg/Float64MultiArray'))
+        assert list(got) == list(m.data)  # bit-exact
+    w = Float64ArrayWriter([f'c{i}' for i in range(13)])  # the dynamics output's layout
+    row = RNG.normal(size=13).tolist()
+    assert list(float64_array_values(w.write(row))) == row
+    for x in (0.0, -0.0312, 1e300):
+        assert float64_value(raw(Float64(data=x), 'std_msgs/msg/Float64')) == x
+    with pytest.raises(ValueError, match='end early'):
+        float64_array_values(w.write(row)[:-9])
+    with pytest.raises(ValueError, match='not plain CDR'):
+        float64_value(b'\x00\x07\x00\x00' + bytes(8))

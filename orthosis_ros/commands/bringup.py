@@ -606,6 +606,7 @@ class Recorder:
         from std_msgs.msg import Float64, Float64MultiArray
         from trajectory_msgs.msg import JointTrajectory
 
+        from ..ros.cdr_fields import float64_array_values, float64_value, joint_state_fields
         from ..ros.heartbeat import state_text
         from ..ros.msg_conv import joint_state_arrays
         self.node = Node("bringup_recorder")
@@ -622,17 +623,24 @@ class Recorder:
         def ns(stamp):
             return stamp.sec * 1_000_000_000 + stamp.nanosec
 
-        def on_cmd(m):
-            q, qd, tau = joint_state_arrays(m)
-            stats.command(ns(m.header.stamp), q)
+        # raw (serialized) subscriptions for what comes every tick: the fields are read from
+        # the CDR bytes (ros/cdr_fields.py), no message object is built per tick, in the
+        # control thread itself in --mode single, beside real-time work in the others
+        def on_cmd(data):
+            f = joint_state_fields(data)
+            q, qd, tau = joint_state_arrays(f)
+            stamp_ns = f.stamp_sec * 1_000_000_000 + f.stamp_nanosec
+            stats.command(stamp_ns, q)
             if live is not None:  # device torque; power on the reference knee rate
-                live.output(ns(m.header.stamp), tau, tau * qd)
+                live.output(stamp_ns, tau, tau * qd)
 
-        def on_js(m):
-            q = joint_state_arrays(m)[0]
-            stats.joint_state(ns(m.header.stamp), q)
+        def on_js(data):
+            f = joint_state_fields(data)
+            q = joint_state_arrays(f)[0]
+            stamp_ns = f.stamp_sec * 1_000_000_000 + f.stamp_nanosec
+            stats.joint_state(stamp_ns, q)
             if live is not None:
-                self.last_stamp_ns = ns(m.header.stamp)
+                self.last_stamp_ns = stamp_ns
                 live.joint_state(self.last_stamp_ns, q)
 
         def on_ref(_data):  # raw: counted, never converted
@@ -665,13 +673,15 @@ class Recorder:
             n.create_subscription(PointStamped, topics.ZMP,
                                   lambda m: live.zmp(ns(m.header.stamp), m.point.x), 100)
         self.subscriptions = [
-            n.create_subscription(JointState, topics.KNEE_COMMAND, on_cmd, 100),
-            n.create_subscription(JointState, topics.JOINT_STATES, on_js, 100),
+            n.create_subscription(JointState, topics.KNEE_COMMAND, on_cmd, 100, raw=True),
+            n.create_subscription(JointState, topics.JOINT_STATES, on_js, 100, raw=True),
             n.create_subscription(JointTrajectory, topics.GAIT_REFERENCE, on_ref, 100,
                                   raw=True),
             n.create_subscription(Float64MultiArray, topics.DYNAMICS_OUTPUT,
-                                  lambda m: stats.output(m.data), 100),
-            n.create_subscription(Float64, topics.DBM, lambda m: stats.dbm(m.data), 100),
+                                  lambda d: stats.output(float64_array_values(d)), 100,
+                                  raw=True),
+            n.create_subscription(Float64, topics.DBM,
+                                  lambda d: stats.dbm(float64_value(d)), 100, raw=True),
             n.create_subscription(DiagnosticStatus, topics.SAFETY_STATE, on_state, 100),
             n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 100),
         ]
@@ -989,6 +999,11 @@ def run(args) -> int:
               file=sys.stderr)
         return 2
     os.environ[PRIORITY_ENV] = str(prio)
+    if args.mode == "single":  # a rate its one thread cannot hold in real time: say so, why
+        from ..ros.realtime import single_mode_warning
+        warning = single_mode_warning(args.rate_hz, prio)
+        if warning:
+            print(f"orthosis bringup: warning: {warning}", file=sys.stderr, flush=True)
 
     # DDS on this machine only, for this process and the node processes (before rclpy.init;
     # a profile of the user's own is left alone: orthosis_ros.ros.transport)
@@ -1087,6 +1102,8 @@ def run(args) -> int:
         from ..ros.realtime import go_realtime
         # no CPU budget for this process (orthosis_ros.ros.realtime.MAX_CPU_SHARE)
         print(f"orthosis bringup: {go_realtime(prio, budget=None)}", flush=True)
+        from ..ros.realtime import CpuMeter
+        meter = CpuMeter()  # this process's share of a core over the gait (near the budget?)
         cli, fut = _start_gait(rec.node)
         rec.last_reference = time.monotonic()
         deadline = time.monotonic() + args.cycles * args.cycle_time_s * 2.0 + 20.0
@@ -1101,6 +1118,10 @@ def run(args) -> int:
         end = time.monotonic() + (0.5 if args.mode == "loop" else 0.05)
         while time.monotonic() < end:
             _spin_once(executor, 0.01)
+        note = meter.note("the four nodes and the recorders" if args.mode == "single"
+                          else "the recorders, observation only")
+        if note:
+            print(f"orthosis bringup: {note}", file=sys.stderr, flush=True)
         summary = rec.summary(expected)
         if bag_recorder is not None and args.mode == "multi":
             _drain(executor, rec)

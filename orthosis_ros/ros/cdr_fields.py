@@ -21,7 +21,8 @@ import struct
 from typing import NamedTuple
 
 __all__ = ["ReferenceFields", "JointStateFields", "reference_fields", "joint_state_fields",
-           "JointStateWriter", "Float64ArrayWriter", "frame_id_of"]
+           "float64_array_values", "float64_value", "JointStateWriter", "Float64ArrayWriter",
+           "frame_id_of"]
 
 _ORDER = {b"\x00\x00": ">", b"\x00\x01": "<"}
 # per byte order: one uint32, (int32 sec, uint32 nanosec)
@@ -163,6 +164,46 @@ def joint_state_fields(buf: bytes) -> JointStateFields:
     if pos > len(buf):
         raise ValueError(f"JointState: {len(buf)} bytes end early (need {pos})")
     return JointStateFields(sec, nsec, names, position, velocity, effort)
+
+
+def float64_array_values(buf: bytes) -> tuple[float, ...]:
+    """The ``data`` of a serialized ``std_msgs/Float64MultiArray`` (its layout skipped).
+
+    Raises
+    ------
+    ValueError
+        If ``buf`` is not plain CDR or ends early.
+    """
+    order = _order(buf, "Float64MultiArray")
+    u32 = _U32[order]
+    try:
+        n_dim = u32.unpack_from(buf, 4)[0]
+        pos = 8
+        for _ in range(n_dim):  # label (string), size, stride (uint32)
+            pos = _a4(pos)
+            pos += 4 + u32.unpack_from(buf, pos)[0]
+            pos = _a4(pos) + 8
+        data, pos = _doubles(order, u32, buf, _a4(pos) + 4)  # past data_offset
+    except struct.error as exc:
+        raise ValueError(f"Float64MultiArray: {len(buf)} bytes end early ({exc})") from None
+    if pos > len(buf):
+        raise ValueError(f"Float64MultiArray: {len(buf)} bytes end early (need {pos})")
+    return data
+
+
+def float64_value(buf: bytes) -> float:
+    """The ``data`` of a serialized ``std_msgs/Float64``.
+
+    Raises
+    ------
+    ValueError
+        If ``buf`` is not plain CDR or ends early.
+    """
+    order = _order(buf, "Float64")
+    try:
+        return struct.unpack_from(order + "d", buf, 4)[0]
+    except struct.error as exc:
+        raise ValueError(f"Float64: {len(buf)} bytes end early ({exc})") from None
 
 
 class JointStateWriter:
