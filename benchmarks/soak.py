@@ -6,8 +6,10 @@ Run: ``source scripts/env.sh; .venv/bin/python benchmarks/soak.py [--seconds 300
 Each case is ``orthosis bringup`` run for ``--seconds`` of gait (whole cycles, at least that
 long), once on the machine as it is (the reference, measured in the same run) and once with one
 ``python -c 'while True: pass'`` per core beside it (the hog). The cases are the issue's:
-``single500`` (``--mode single --rate-hz 500``, all nodes in one process) and ``multi100``
-(``--mode multi --rate-hz 100``, one process per node). Printed per run:
+``loop500`` (``--mode loop --rate-hz 500``: the four nodes' parts in one real-time loop, in
+one process) and ``multi100`` (``--mode multi --rate-hz 100``, one process per node), run by
+default; ``single500`` (``--mode single --rate-hz 500``, the four nodes in one executor) on
+request. Printed per run:
 
 * **trips**: bringup's safety events (the monitor's trips, its start-up ``awaiting_driver``
   excepted) and the driver's latched reasons at the end (its ``/diagnostics``);
@@ -15,6 +17,12 @@ long), once on the machine as it is (the reference, measured in the same run) an
   those the gait sends (``expected - received``);
 * **stale-input margin**: the largest age of each input the driver's watchdog saw (command,
   reference, heartbeat; ``max_input_age_s`` in its diagnostics) against its stale limit;
+* in loop mode, the loop's own count of missed periods and overrun faults (its
+  ``orthosis/control_loop`` diagnostics), for the watchdog's margin;
+* **real-time CPU of other processes**: the cores used by SCHED_FIFO/RR threads of the
+  machine outside this soak's bringup, per 1 s (median, max): the kernel stops all real-time
+  threads of a CPU that have used 95 % of it in a second, so another session's real-time
+  process is load the hog is not;
 * **RSS growth** of bringup's own process (``/proc/<pid>/status`` VmRSS), from the end of the
   ``--warmup-s`` to the end of the run.
 
@@ -43,7 +51,16 @@ sys.path.insert(0, str(REPO))
 
 from orthosis_ros.ros.domain_leases import lease_domain  # noqa: E402
 
-CASES = {"single500": ("single", 500.0), "multi100": ("multi", 100.0)}
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from stall_probe import group_pids, realtime_threads  # noqa: E402
+
+CASES = {"loop500": ("loop", 500.0), "single500": ("single", 500.0),
+         "multi100": ("multi", 100.0)}
+#: the issue's two cases, run by default: 500 Hz in-process (the control loop) and 100 Hz
+#: multi-process. ``single500`` (the four nodes in one executor) is not a real-time
+#: configuration on 2 cores: it needs about 0.8-1.0 of a core under SCHED_FIFO, which the
+#: kernel's real-time throttling stops for up to 50 ms a second (README, benchmarks/stall_probe.py)
+DEFAULT_CASES = ("loop500", "multi100")
 HOG = "while True: pass"
 PREFIX: list[str] = []
 BRINGUP_ARGS: list[str] = []
@@ -75,6 +92,7 @@ class DriverDiagnostics:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node("soak_listener", context=self.context)
         self.last: dict[str, str] = {}
+        self.loop: dict[str, str] = {}  # the control loop's own statistics (--mode loop)
         self.assist_s, self.trip = None, None
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on, 10)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -89,6 +107,8 @@ class DriverDiagnostics:
 
     def _on(self, msg) -> None:
         for st in msg.status:
+            if st.name == "orthosis/control_loop":
+                self.loop = {kv.key: kv.value for kv in st.values}
             if st.name == "orthosis/sim_driver":
                 self.last = {"mode": st.message, **{kv.key: kv.value for kv in st.values}}
                 now = time.monotonic()
@@ -148,10 +168,19 @@ def run_once(mode: str, rate_hz: float, seconds: float, warmup_s: float, hog: bo
     reader = threading.Thread(target=lambda: out_lines.extend(bringup.stdout), daemon=True)
     reader.start()
     samples = []
+    others_rt: list[float] = []  # cores of other processes' real-time threads, per 1 s
+    prev_rt = None
     limit_s = cycles * cycle_time_s * 3.0 + 120.0
     try:
         while bringup.poll() is None and time.monotonic() - t0 < limit_s:
             samples.append((time.monotonic() - t0, rss_mb(bringup.pid)))
+            mine = set(group_pids(bringup.pid)) | {os.getpid()}
+            now = time.monotonic()
+            cpu = {k: v[0] for k, v in realtime_threads().items() if k[0] not in mine}
+            if prev_rt is not None:  # threads seen at both ends of the second
+                others_rt.append(sum(c - prev_rt[1][k] for k, c in cpu.items()
+                                     if k in prev_rt[1]) / 1e9 / (now - prev_rt[0]))
+            prev_rt = (now, cpu)
             time.sleep(1.0)
     finally:
         if bringup.poll() is None:
@@ -163,12 +192,14 @@ def run_once(mode: str, rate_hz: float, seconds: float, warmup_s: float, hog: bo
             p.wait()
         time.sleep(1.5)  # the driver's last diagnostics (once a second)
         diag = dict(listener.last)
+        loop_stats = dict(listener.loop)
         first_trip = listener.trip
         listener.close()
         lock.close()
     out = "".join(out_lines)
     res = dict(parse_summary(out), rc=rc, load0=load0, load1=os.getloadavg()[0],
-               wall_s=time.monotonic() - t0, out=out, diag=diag, first_trip=first_trip)
+               wall_s=time.monotonic() - t0, out=out, diag=diag, first_trip=first_trip,
+               loop=loop_stats, others_rt=others_rt)
     # bringup's RSS: from the first sample after the warm-up (its start-up and connection
     # wait are over, the heap frozen) to the last one it was alive for
     # (the connection wait at start is not gait time: the window starts after the warm-up)
@@ -201,6 +232,14 @@ def report(case: str, hog: bool, r: dict) -> bool:
         print("  stale-input margin (largest age / limit): " + ", ".join(
             f"{k} {v * 1e3:.1f} ms / {lim * 1e3:.0f} ms ({v / lim:.2f})"
             for k, v in sorted(r["ages"].items())))
+    if r.get("loop"):
+        lp = r["loop"]
+        print(f"  loop: {lp.get('missed_periods', '?')} of {lp.get('deadlines', '?')} periods "
+              f"missed, {lp.get('overrun_faults', '?')} overrun faults")
+    if r.get("others_rt"):
+        v = sorted(max(0.0, x) for x in r["others_rt"][1:]) or [0.0]
+        print(f"  real-time CPU of other processes: median {v[len(v) // 2]:.2f}, max "
+              f"{v[-1]:.2f} cores (1 s windows)")
     if r["rss"]:
         a, b, dt = r["rss"]
         print(f"  bringup RSS {a:.1f} -> {b:.1f} MB over {dt:.0f} s: {b - a:+.2f} MB")
@@ -215,7 +254,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=300.0,
                     help="gait time per run (s, default 300; whole cycles)")
     ap.add_argument("--case", action="append", choices=sorted(CASES),
-                    help="which cases (default both)")
+                    help=f"which cases (default {', '.join(DEFAULT_CASES)})")
     ap.add_argument("--warmup-s", type=float, default=10.0,
                     help="RSS growth is measured from this far into the gait (s)")
     ap.add_argument("--cycle-time-s", type=float, default=8.0)
@@ -235,7 +274,7 @@ def main(argv=None) -> int:
     print(f"soak: {args.seconds:g} s per run, {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.2f}" + (f", bringup env {extra}" if extra else ""), flush=True)
     passed = True
-    for case in args.case or list(CASES):
+    for case in args.case or list(DEFAULT_CASES):
         mode, rate = CASES[case]
         for hog in [h for h in (False, True) if not (h and args.no_hog)
                     and not (not h and args.no_reference)]:
