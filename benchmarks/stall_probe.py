@@ -257,6 +257,9 @@ def main(argv=None) -> int:
     ap.add_argument("--py-spy", action="store_true", help="py-spy dump on a stall")
     ap.add_argument("--max-reports", type=int, default=12)
     ap.add_argument("--out", default="/tmp/stall_probe", help="folder for perf/py-spy files")
+    ap.add_argument("--repo", default=str(REPO),
+                    help="the checkout whose orthosis_ros runs (default this one; another "
+                         "checkout gives a before/after pair on the same machine)")
     ap.add_argument("bringup_args", nargs="*", help="more bringup arguments (after --)")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -273,7 +276,7 @@ def main(argv=None) -> int:
     (site / "sitecustomize.py").write_text(SITECUSTOMIZE)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), STALL_PROBE_PAGE=str(page_path),
                STALL_PROBE_TARGET=TARGETS[args.mode],
-               PYTHONPATH=os.pathsep.join([str(site), str(REPO),
+               PYTHONPATH=os.pathsep.join([str(site), str(Path(args.repo).resolve()),
                                            os.environ.get("PYTHONPATH", "")]))
     hogs = [subprocess.Popen([sys.executable, "-c", HOG], start_new_session=True)
             for _ in range(os.cpu_count() or 1)] if args.hog else []
@@ -289,7 +292,7 @@ def main(argv=None) -> int:
            "--rate-hz", f"{args.rate_hz:g}", "--cycle-time-s", f"{args.cycle_time_s:g}",
            "--cycles", str(cycles), *args.bringup_args]
     bringup = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               text=True, start_new_session=True)
+                               text=True, start_new_session=True, cwd=args.repo)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(bringup.stdout), daemon=True)
     reader.start()
