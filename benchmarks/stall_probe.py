@@ -69,7 +69,7 @@ if _page and os.environ.get("STALL_PROBE_TARGET", "-") in _argv:
     _tick = struct.Struct("dq")
     _file = open(_page, "r+b")
     _shared = mmap.mmap(_file.fileno(), _tick.size)
-    _gc, _late, _t0, _last = [], [], [0.0], [None, 0]
+    _gc, _late, _t0, _last, _first = [], [], [0.0], [None, 0], []
 
     def _on_gc(phase, info):
         if phase == "start":
@@ -87,6 +87,8 @@ if _page and os.environ.get("STALL_PROBE_TARGET", "-") in _argv:
             _late.append((_last[0], now - _last[0]))
         _last[0] = now
         _last[1] += 1
+        if not _first:
+            _first.append(now)
         _tick.pack_into(_shared, 0, now, _last[1])
         return _orig(self, now_s)
 
@@ -94,7 +96,9 @@ if _page and os.environ.get("STALL_PROBE_TARGET", "-") in _argv:
 
     @atexit.register
     def _report():
-        print("STALL_PROBE_CHILD " + json.dumps({"gc": _gc, "late": _late}), flush=True)
+        print("STALL_PROBE_CHILD " + json.dumps({"gc": _gc, "late": _late,
+                                                 "first_tick": _first[0] if _first else None}),
+              flush=True)
 """
 TARGETS = {"single": "orthosis_ros.commands.cli", "multi": "orthosis_ros.nodes.sim_driver",
            "loop": "orthosis_ros.nodes.control_loop"}
@@ -412,9 +416,14 @@ def main(argv=None) -> int:
             print(f"child: {len(got['late'])} driver ticks over 3 periods late; longest "
                   + ", ".join(f"{1e3 * g:.1f} ms at {t - t_start:.1f} s" for t, g in
                               sorted(got["late"], key=lambda x: -x[1])[:8]))
-            print(f"child: {len(got['gc'])} collector passes over 1 ms; longest "
-                  + ", ".join(f"gen{g} {1e3 * d:.1f} ms at {t - t_start:.1f} s" for t, g, d in
-                              sorted(got["gc"], key=lambda x: -x[2])[:5]))
+            first = got.get("first_tick") or math.inf
+            for label, passes in (("before the guard's first tick", [x for x in got["gc"]
+                                                             if x[0] < first]),
+                                  ("from the guard's first tick on", [x for x in got["gc"]
+                                                              if x[0] >= first])):
+                print(f"child: {len(passes)} collector passes over 1 ms {label}; longest "
+                      + ", ".join(f"gen{g} {1e3 * d:.1f} ms at {t - t_start:.1f} s"
+                                  for t, g, d in sorted(passes, key=lambda x: -x[2])[:5]))
     for pid, got in shares.items():
         v = sorted(got[1:-2]) or [math.nan]
         print(f"CPU of {names.get(pid, pid)} over 1 s windows of the gait (cores): median "
