@@ -625,23 +625,45 @@ class Recorder:
 
         # raw (serialized) subscriptions for what comes every tick: the fields are read from
         # the CDR bytes (ros/cdr_fields.py), no message object is built per tick, in the
-        # control thread itself in --mode single, beside real-time work in the others
+        # control thread itself in --mode single, beside real-time work in the others. A
+        # message that does not decode (or has no knees) is not counted: judging it is the
+        # monitor's and the driver's, and an exception here would end the run
         def on_cmd(data):
-            f = joint_state_fields(data)
-            q, qd, tau = joint_state_arrays(f)
+            try:
+                f = joint_state_fields(data)
+                q, qd, tau = joint_state_arrays(f)
+            except ValueError:
+                return
             stamp_ns = f.stamp_sec * 1_000_000_000 + f.stamp_nanosec
             stats.command(stamp_ns, q)
             if live is not None:  # device torque; power on the reference knee rate
                 live.output(stamp_ns, tau, tau * qd)
 
         def on_js(data):
-            f = joint_state_fields(data)
-            q = joint_state_arrays(f)[0]
+            try:
+                f = joint_state_fields(data)
+                q = joint_state_arrays(f)[0]
+            except ValueError:
+                return
             stamp_ns = f.stamp_sec * 1_000_000_000 + f.stamp_nanosec
             stats.joint_state(stamp_ns, q)
             if live is not None:
                 self.last_stamp_ns = stamp_ns
                 live.joint_state(self.last_stamp_ns, q)
+
+        def on_output(data):
+            try:
+                row = float64_array_values(data)
+            except ValueError:
+                return
+            if len(row) >= 12:  # the dynamics node's OUTPUT_LABELS
+                stats.output(row)
+
+        def on_dbm(data):
+            try:
+                stats.dbm(float64_value(data))
+            except ValueError:
+                pass
 
         def on_ref(_data):  # raw: counted, never converted
             stats.n_reference += 1
@@ -677,11 +699,9 @@ class Recorder:
             n.create_subscription(JointState, topics.JOINT_STATES, on_js, 100, raw=True),
             n.create_subscription(JointTrajectory, topics.GAIT_REFERENCE, on_ref, 100,
                                   raw=True),
-            n.create_subscription(Float64MultiArray, topics.DYNAMICS_OUTPUT,
-                                  lambda d: stats.output(float64_array_values(d)), 100,
+            n.create_subscription(Float64MultiArray, topics.DYNAMICS_OUTPUT, on_output, 100,
                                   raw=True),
-            n.create_subscription(Float64, topics.DBM,
-                                  lambda d: stats.dbm(float64_value(d)), 100, raw=True),
+            n.create_subscription(Float64, topics.DBM, on_dbm, 100, raw=True),
             n.create_subscription(DiagnosticStatus, topics.SAFETY_STATE, on_state, 100),
             n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 100),
         ]
