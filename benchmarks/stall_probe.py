@@ -351,7 +351,7 @@ def main(argv=None) -> int:
             ring.append((now, threads.sample(), cpu_times()))
             del ring[:-int(2.0 / dt)]
             t_tick, n_tick = TICK.unpack_from(shared, 0)
-            if n_tick and now - t_tick > args.stall_ms / 1e3:
+            if n_tick and t_tick > 0 and now - t_tick > args.stall_ms / 1e3:
                 # stalled: what every thread is doing now, then wait for the next tick
                 states = {k: thread_state(*k) for k in threads.fds
                           if k[0] not in hog_pids}
