@@ -432,6 +432,9 @@ def main(argv=None) -> int:
         v = sorted(rt_shares)
         print(f"real-time CPU of other processes of the machine over 1 s windows (cores): "
               f"median {v[len(v) // 2]:.2f}, max {v[-1]:.2f}")
+    print(f"this sampler's own CPU: {time.process_time() / (time.monotonic() - t_start):.2f} "
+          f"of a core ({'SCHED_FIFO ' + str(args.priority) if args.priority else 'time-shared'}"
+          "; under SCHED_FIFO it counts against the same real-time budget)")
     print(f"sampler: {len(stalls)} stalls over {args.stall_ms:g} ms: "
           + ", ".join(f"{1e3 * g:.0f} ms at {t:.0f} s" for t, g in stalls[:30]))
     return 0

@@ -65,13 +65,14 @@ def _check(r: lt.Run, a: lt.Analysis, expected_ticks: int, refused: tuple[int, .
         assert window.any() and np.all(a.design_index[window] == i - 1), where
 
 
-# multi-process at 500 Hz is not a configuration this 2-core machine holds without a trip even
-# with no design published (benchmarks/bench_takeup.py measures it beside its reference run):
-# its five processes need about 1.7 cores of real-time CPU (the nodes 1.2, bringup's recorders
-# 0.5), and the kernel stops every real-time thread of a CPU for up to 50 ms once they have
-# used 95 % of it in a second (benchmarks/stall_probe.py, README "Live take-up"); the README's
-# mode guide sends 500 Hz and above to --mode loop
-@pytest.mark.parametrize("mode,rate_hz", [("multi", 100.0), ("loop", 100.0), ("loop", 500.0)])
+# multi-process at 500 Hz is on the edge of this 2-core machine: its five processes need about
+# 1.6-1.7 cores of real-time CPU (the nodes 1.2, bringup's recorders 0.45-0.5), and the kernel
+# stops every real-time thread of a CPU for up to 50 ms once they have used 95 % of it in a
+# second (benchmarks/stall_probe.py, README "Live take-up"). With the recorders' per-message
+# work cut (cdr_length, raw summary) it passed 3 of 3 runs here; the code before the cut, in the
+# same half hour, 1 of 3. Another real-time process on the machine (a second bringup) makes it
+# trip: re-run it alone before believing a failure
+@pytest.mark.parametrize("mode,rate_hz", [("multi", 100.0), ("loop", 100.0), ("loop", 500.0), ("multi", 500.0)])
 def test_a_foreign_publisher_swaps_designs_into_a_running_bringup(
         tmp_path: Path, leased_domain, mode: str, rate_hz: float) -> None:
     _, published = lt.design_mappings()
