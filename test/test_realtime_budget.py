@@ -16,9 +16,13 @@ from orthosis_ros.ros import realtime as rt
 
 
 def test_the_budget_is_the_kernels_runtime_over_its_period() -> None:
-    runtime = int(open("/proc/sys/kernel/sched_rt_runtime_us").read())
-    period = int(open("/proc/sys/kernel/sched_rt_period_us").read())
     got = rt.rt_runtime_share()
+    try:
+        runtime = int(open("/proc/sys/kernel/sched_rt_runtime_us").read())
+        period = int(open("/proc/sys/kernel/sched_rt_period_us").read())
+    except OSError:  # not Linux, or /proc/sys not mounted: nothing to read
+        assert got is None
+        return
     if runtime < 0:
         assert got is None
     else:
