@@ -234,6 +234,11 @@ def run(args) -> int:
               file=sys.stderr)
         return 2
     os.environ[PRIORITY_ENV] = str(prio)
+    if args.mode == "single":  # a rate its one thread cannot hold in real time: say so, why
+        from ..ros.realtime import single_mode_warning
+        warning = single_mode_warning(args.rate_hz, prio)
+        if warning:
+            print(f"orthosis bringup: warning: {warning}", file=sys.stderr, flush=True)
 
     # DDS on this machine only, for this process and the node processes (before rclpy.init;
     # a profile of the user's own is left alone: orthosis_ros.ros.transport)
@@ -335,6 +340,8 @@ def run(args) -> int:
         from ..ros.realtime import go_realtime
         # no CPU budget for this process (orthosis_ros.ros.realtime.MAX_CPU_SHARE)
         print(f"orthosis bringup: {go_realtime(prio, budget=None)}", flush=True)
+        from ..ros.realtime import CpuMeter
+        meter = CpuMeter()  # this process's share of a core over the gait (near the budget?)
         cli, fut = start_gait(rec.node)
         rec.last_reference = time.monotonic()
         deadline = time.monotonic() + args.cycles * args.cycle_time_s * 2.0 + 20.0
@@ -351,6 +358,10 @@ def run(args) -> int:
         end = time.monotonic() + (0.5 if args.mode == "loop" else 0.05)
         while time.monotonic() < end:
             spin_once(executor, 0.01)
+        note = meter.note("the four nodes and the recorders" if args.mode == "single"
+                          else "the recorders, observation only")
+        if note:
+            print(f"orthosis bringup: {note}", file=sys.stderr, flush=True)
         summary = rec.summary(expected)
         if bag_recorder is not None and args.mode == "multi":
             drain(executor, rec)

@@ -33,6 +33,7 @@ class SummaryRecorder:
         from std_msgs.msg import Float64, Float64MultiArray
         from trajectory_msgs.msg import JointTrajectory
 
+        from ..ros.cdr_fields import float64_array_values, float64_value, joint_state_fields
         from ..ros.heartbeat import state_text
         from ..ros.msg_conv import joint_state_arrays
         self.node = Node("bringup_recorder")
@@ -49,18 +50,47 @@ class SummaryRecorder:
         def ns(stamp):
             return stamp.sec * 1_000_000_000 + stamp.nanosec
 
-        def on_cmd(m):
-            q, qd, tau = joint_state_arrays(m)
-            stats.command(ns(m.header.stamp), q)
+        # raw (serialized) subscriptions for what comes every tick: the fields are read from
+        # the CDR bytes (ros/cdr_fields.py), no message object is built per tick, in the
+        # control thread itself in --mode single, beside real-time work in the others. A
+        # message that does not decode (or has no knees) is not counted: judging it is the
+        # monitor's and the driver's, and an exception here would end the run
+        def on_cmd(data):
+            try:
+                f = joint_state_fields(data)
+                q, qd, tau = joint_state_arrays(f)
+            except ValueError:
+                return
+            stamp_ns = f.stamp_sec * 1_000_000_000 + f.stamp_nanosec
+            stats.command(stamp_ns, q)
             if live is not None:  # device torque; power on the reference knee rate
-                live.output(ns(m.header.stamp), tau, tau * qd)
+                live.output(stamp_ns, tau, tau * qd)
 
-        def on_js(m):
-            q = joint_state_arrays(m)[0]
-            stats.joint_state(ns(m.header.stamp), q)
+        def on_js(data):
+            try:
+                f = joint_state_fields(data)
+                q = joint_state_arrays(f)[0]
+            except ValueError:
+                return
+            stamp_ns = f.stamp_sec * 1_000_000_000 + f.stamp_nanosec
+            stats.joint_state(stamp_ns, q)
             if live is not None:
-                self.last_stamp_ns = ns(m.header.stamp)
+                self.last_stamp_ns = stamp_ns
                 live.joint_state(self.last_stamp_ns, q)
+
+        def on_output(data):
+            try:
+                row = float64_array_values(data)
+            except ValueError:
+                return
+            if len(row) >= 12:  # the dynamics node's OUTPUT_LABELS
+                stats.output(row)
+
+        def on_dbm(data):
+            try:
+                stats.dbm(float64_value(data))
+            except ValueError:
+                pass
 
         def on_ref(_data):  # raw: counted, never converted
             stats.n_reference += 1
@@ -95,13 +125,13 @@ class SummaryRecorder:
             n.create_subscription(PointStamped, topics.ZMP,
                                   lambda m: live.zmp(ns(m.header.stamp), m.point.x), 100)
         self.subscriptions = [
-            n.create_subscription(JointState, topics.KNEE_COMMAND, on_cmd, 100),
-            n.create_subscription(JointState, topics.JOINT_STATES, on_js, 100),
+            n.create_subscription(JointState, topics.KNEE_COMMAND, on_cmd, 100, raw=True),
+            n.create_subscription(JointState, topics.JOINT_STATES, on_js, 100, raw=True),
             n.create_subscription(JointTrajectory, topics.GAIT_REFERENCE, on_ref, 100,
                                   raw=True),
-            n.create_subscription(Float64MultiArray, topics.DYNAMICS_OUTPUT,
-                                  lambda m: stats.output(m.data), 100),
-            n.create_subscription(Float64, topics.DBM, lambda m: stats.dbm(m.data), 100),
+            n.create_subscription(Float64MultiArray, topics.DYNAMICS_OUTPUT, on_output, 100,
+                                  raw=True),
+            n.create_subscription(Float64, topics.DBM, on_dbm, 100, raw=True),
             n.create_subscription(DiagnosticStatus, topics.SAFETY_STATE, on_state, 100),
             n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 100),
         ]
