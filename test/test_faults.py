@@ -608,9 +608,10 @@ def reset_after_load_trip(s):
     s.spin(0.5)
 
 
-def _inject_and_judge(s, rd, rate_hz, name, value, window_s, wait_s=15.0):
+def _inject_and_judge(s, rd, rate_hz, name, value, window_s, wait_s=15.0, judge=True):
     """Inject ``name = value`` once the driver has assisted for its ``residual_settle_s`` (and
-    0.2 s more) and the tick is in ``window_s`` (in-cycle s), then judge."""
+    0.2 s more) and the tick is in ``window_s`` (in-cycle s), then judge (``judge`` False:
+    the trip and the OFF state only, not the periods to them)."""
     need = int((SETTLE_S + 0.2) * rate_hz)
 
     def ready():
@@ -632,7 +633,7 @@ def _inject_and_judge(s, rd, rate_hz, name, value, window_s, wait_s=15.0):
     # OFF at zero torque (the loop's status comes out of its ring, possibly behind)
     assert spin_until(s.node, lambda: s.mode() == GuardMode.OFF
                       and not np.any(s.status[-1][DEVICE]), 5), s.why()
-    if isinstance(s, LoopSystem):
+    if isinstance(s, LoopSystem) or not judge:
         # the loop publishes its observations from a ring that is decimated when its
         # publisher falls behind (README: control loop mode): not every step is heard, so
         # the periods are judged in the node graph (every step heard) and in bench_faults.py
@@ -750,9 +751,14 @@ def test_stuck_encoder_at_a_slow_reference_now_trips(system, loop_system, mode, 
     rd = Readings(s.node)
     s.go()
     # injected where the stance knee will move most (in-process: a trip 3-5 s later)
+    # At 500 Hz in the node graph the probe's residual, recomputed from the published joint
+    # states, sat at the bound (max 80.5 against 80 N m, never 3 steps over) while the
+    # driver's own tripped: the frozen reading's residual is the model's torque at rest less
+    # the applied one, and the probe's steps are not the driver's. The trip and OFF are
+    # asserted there; the periods to them at 100 Hz and in bench_faults.py.
     periods, d = _inject_and_judge(s, rd, rate_hz, "fault_encoder_stuck", True,
                                    [(0.5, 2.5), (8.0, 11.0), (20.5, 22.5), (28.0, 31.0)],
-                                   wait_s=20.0)
+                                   wait_s=20.0, judge=not (mode == "multi" and rate_hz > 100))
     assert periods is None or periods <= 10, (periods, s.why())
     assert "encoder_stuck" not in s.latched() and "monitor_de_energise" not in s.latched(), \
         s.why()

@@ -167,6 +167,25 @@ def test_guard_trips_after_the_steps_over_the_bound_and_de_energises():
     assert "over the 50 N m bound for 3 steps" in g.detail["torque_residual"]
 
 
+def test_the_wearers_expected_share_is_not_a_fault():
+    """Assist below 1: the wearer supplies what the gait requires less what the driver
+    applies. With the required knee torque from the model (the rows' 4th value, as the
+    driver's knee_model gives it: 200 N m) and 10 N m applied, a wearer supplying the other
+    190 N m (far over the 50 N m bound) does not trip; a torque 50 N m beyond that share and
+    the bound does. Found in a full run: at assist 0.5 the check tripped ``torque_residual``
+    mid-gait and de-energised the knee."""
+    def rows(k, q, qd):
+        return np.eye(2) * 0.4, np.zeros(2), (True, True), (200.0, 200.0)
+    g = _guard(rows)
+    assert _run(g, 50, np.array([190.0, 190.0])) == [GuardMode.ASSIST] * 50
+    assert not g.latched
+    # an outside torque the expected share does not cover: 190 expected + 50 bound + 60
+    g = _guard(rows)
+    modes = _run(g, 6, np.array([190.0, 190.0 + 60.0 + 50.0]))
+    assert GuardMode.OFF in modes and g.latched == {"torque_residual": True}
+    assert "wearer's expected share 190.0, 190.0 N m" in g.detail["torque_residual"]
+
+
 def test_guard_judges_only_while_assisting():
     """Holding (here the monitor's STOP_ASSIST), the wearer's torque against the hold is not
     judged: no trip however large."""

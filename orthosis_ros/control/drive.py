@@ -57,7 +57,8 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
     ``table``'s grid with the measured knees (the other joints on the reference gait, as
     ``gait/reference`` carries it: :class:`orthosis_ros.core.knee_dynamics.MeasuredKneeDynamics`)
     and which knees they judge: both in single support, the rear one in double support (the
-    front knee's torque goes into the loop through both feet). ``dynamics``: those rows
+    front knee's torque goes into the loop through both feet), and the knee torques (2,) the
+    gait requires there (the table's), for the wearer's expected share. ``dynamics``: those rows
     already folded on the same samples (the simulated plant's, which has them: folding costs
     ~0.3 ms a tick at start-up)."""
     ref = evaluate_gait(gait, table.t_s)
@@ -66,9 +67,11 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
     judged = [both if not d else rear_r if sr else rear_l
               for d, sr in zip(ref.double_support.tolist(), ref.stance_right.tolist())]
 
+    required = np.asarray(table.knee_torque_nm, dtype=float).tolist()
+
     def rows(k: int, q, qd):
         A, c = dyn.knee_rows(k, q, qd)
-        return A, c, judged[k]
+        return A, c, judged[k], required[k]  # and the knee torque the gait requires there
     return rows
 
 

@@ -347,7 +347,11 @@ class DriverGuard:
         if r is None:
             return
         cfg = self.config
-        over = any(math.isfinite(x) and abs(x) > cfg.residual_bound_nm for x in r)
+        # over the bound above the wearer's expected share (0 at assist 1: the driver applies
+        # what the gait requires; at assist 0.5 a false trip mid-stance once dropped the wearer)
+        allow = res.allowance_nm
+        over = any(math.isfinite(x) and abs(x) > cfg.residual_bound_nm + a
+                   for x, a in zip(r, allow))
         self._res_over = self._res_over + 1 if over else 0
         self.residual_longest_over = max(self.residual_longest_over, self._res_over)
         if self._res_over >= cfg.residual_steps:
@@ -355,7 +359,8 @@ class DriverGuard:
             self.trip(now_s, "torque_residual", True,
                       f"measured motion inconsistent with the applied torque: residual "
                       f"{shown} N m over the {cfg.residual_bound_nm:g} N m bound for "
-                      f"{self._res_over} steps")
+                      f"{self._res_over} steps (judged above the wearer's expected share "
+                      f"{allow[0]:.1f}, {allow[1]:.1f} N m)")
 
     # output ----------------------------------------------------------------------------------
     def _encoder(self, now_s, q, reference_qd) -> bool:

@@ -42,6 +42,7 @@ class TorqueResidual:
             raise ValueError(f"cutoff_hz must be finite and > 0, got {cutoff_hz!r}")
         self.rows, self.cutoff_hz = rows, float(cutoff_hz)
         self.r = [0.0, 0.0]
+        self.allowance_nm = (0.0, 0.0)  # the wearer's expected share at the step (N m)
         self.judged = (False, False)
         self._pending = None  # (A, c, observed, tau, qd) of the step in progress
         self.hist = [0] * self.N_BINS
@@ -55,7 +56,17 @@ class TorqueResidual:
     def begin(self, k: int, q, qd, tau_applied) -> None:
         """A step from the measured state ``q`` (rad), ``qd`` (rad/s) at tick ``k`` under the
         knee torques ``tau_applied`` (N m), each (2,)."""
-        A, c, observed = self.rows(k, q, qd)
+        out = self.rows(k, q, qd)
+        A, c, observed = out[:3]
+        # the wearer's expected share: what the gait requires at the tick (a 4th value of the
+        # rows, when the model gives it) less what the driver applies. A wearer assisted at
+        # less than 1 supplies the rest; the bound is judged above it (DriverGuard.observe)
+        if len(out) > 3:
+            req = out[3]
+            self.allowance_nm = (abs(float(req[0]) - float(tau_applied[0])),
+                                 abs(float(req[1]) - float(tau_applied[1])))
+        else:
+            self.allowance_nm = (0.0, 0.0)
         (a00, a01), (a10, a11) = (float(x) for x in A[0]), (float(x) for x in A[1])
         self._pending = ((a00, a01, a10, a11), (float(c[0]), float(c[1])),
                          (bool(observed[0]), bool(observed[1])),
