@@ -237,3 +237,40 @@ def test_driver_parameters_are_validated_with_ranges(tmp_path):
     msg = str(e.value)
     assert "bad.yaml" in msg and "residual_bound_nm" in msg and "1000.0" in msg \
         and "300.0" in msg and "\n" not in msg, msg
+
+
+def test_knee_model_takes_a_rollover_gait():
+    """The driver's model once read the gait with ``evaluate_gait``, which refuses rollover
+    contact: a driver on config/gait_upright.yaml failed its configure. Its labels now come
+    from the driver's table (the same as evaluate_gait's for the paper gait, checked here);
+    rows rooted at the loaded front toe (a rollover plant's) judge no knee in double support."""
+    from pathlib import Path
+
+    from orthosis_ros.core import fourbar as fb
+    from orthosis_ros.core.body import load_body
+    from orthosis_ros.core.gait import evaluate_gait, load_gait
+    from orthosis_ros.core.knee_dynamics import MeasuredKneeDynamics
+    from orthosis_ros.core.reference import reference_table
+
+    config = Path(__file__).resolve().parents[1] / "config"
+    body = load_body(config / "body.yaml")
+    mech = fb.load_mechanism(config / "mechanism_paper.yaml")
+    paper = load_gait(config / "gait_reduced.yaml")
+    table = reference_table(body, paper, mech, 100.0)
+    ref = evaluate_gait(paper, table.t_s)
+    rows = knee_model(body, paper, table)
+    for k in range(table.t_s.size):
+        want = (True, True) if not ref.double_support[k] else \
+            (True, False) if ref.stance_right[k] else (False, True)
+        assert rows(k, np.full(2, 0.3), np.zeros(2))[2] == want, k
+    upright = load_gait(config / "gait_upright.yaml")
+    table = reference_table(body, upright, mech, 100.0)
+    dyn = MeasuredKneeDynamics(body, table, root_at_load=True)
+    rows = knee_model(body, upright, table, dyn)
+    labels = [rows(k, np.full(2, 0.3), np.zeros(2))[2] for k in range(table.t_s.size)]
+    double = np.asarray(table.double_support)
+    assert all(lab == (True, True) for lab, d in zip(labels, double) if not d)
+    front = np.asarray(dyn.front_rooted)
+    assert front.any() and all(labels[k] == (False, False) for k in np.flatnonzero(front))
+    _, _, _, required = rows(10, np.full(2, 0.3), np.zeros(2))
+    np.testing.assert_array_equal(required, table.knee_torque_nm[10])

@@ -61,11 +61,20 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
     gait requires there (the table's), for the wearer's expected share. ``dynamics``: those rows
     already folded on the same samples (the simulated plant's, which has them: folding costs
     ~0.3 ms a tick at start-up)."""
-    ref = evaluate_gait(gait, table.t_s)
-    dyn = MeasuredKneeDynamics(body, ref) if dynamics is None else dynamics
-    both, rear_r, rear_l = (True, True), (True, False), (False, True)
-    judged = [both if not d else rear_r if sr else rear_l
-              for d, sr in zip(ref.double_support.tolist(), ref.stance_right.tolist())]
+    if table.double_support is not None and table.stance_right is not None:
+        double, right = table.double_support, table.stance_right  # either contact model
+    else:
+        ref = evaluate_gait(gait, table.t_s)
+        double, right = ref.double_support, ref.stance_right
+    dyn = MeasuredKneeDynamics(body, table) if dynamics is None else dynamics
+    # rows rooted at the front (loaded) toe in double support (a rollover plant's): the rear
+    # knee's row is not the one judged there, and neither knee is
+    front = getattr(dyn, "front_rooted", None)
+    both, rear_r, rear_l, none = (True, True), (True, False), (False, True), (False, False)
+    judged = [both if not d else none if front is not None and front[k] else
+              rear_r if sr else rear_l
+              for k, (d, sr) in enumerate(zip(np.asarray(double).tolist(),
+                                              np.asarray(right).tolist()))]
 
     required = np.asarray(table.knee_torque_nm, dtype=float).tolist()
 
