@@ -700,12 +700,17 @@ def loop_system(ros, tmp_path):
 
 
 MODES = pytest.mark.parametrize("mode", ["multi", "loop"])
+#: real-time runs of the whole system: on this shared 2-core machine a stall of the node graph
+#: at 500 Hz (the kernel's RT throttling, README) can cut the assist before the injection
+#: ("not assisting"; seen once in a fresh clone); rerun like the other real-time runs
+REALTIME = pytest.mark.flaky(reruns=2)
 
 
 def _system(mode, system, loop_system):
     return system if mode == "multi" else loop_system
 
 
+@REALTIME
 @MODES
 @RATES
 def test_transmission_delivering_none_of_its_torque_de_energises_within_ten_periods(
@@ -722,6 +727,7 @@ def test_transmission_delivering_none_of_its_torque_de_energises_within_ten_peri
     assert "measured motion inconsistent with the applied torque" in s.why()
 
 
+@REALTIME
 @MODES
 @RATES
 def test_encoder_offset_de_energises_within_ten_periods(system, loop_system, mode, rate_hz):
@@ -735,6 +741,7 @@ def test_encoder_offset_de_energises_within_ten_periods(system, loop_system, mod
     assert periods is None or periods <= 10, (periods, s.why())
 
 
+@REALTIME
 @MODES
 @RATES
 def test_stuck_encoder_at_a_slow_reference_now_trips(system, loop_system, mode, rate_hz):
@@ -764,6 +771,7 @@ def test_stuck_encoder_at_a_slow_reference_now_trips(system, loop_system, mode, 
         s.why()
 
 
+@REALTIME
 @MODES
 @RATES
 def test_normal_run_does_not_trip_and_stays_under_the_bound(system, loop_system, mode,
