@@ -75,6 +75,7 @@ from .config import load_config
 __all__ = [
     "DEVICE_SEGMENTS",
     "NO_DEVICE",
+    "is_no_device",
     "load_device_option",
     "dressed_body",
     "Part",
@@ -302,10 +303,15 @@ def load_device(path: str | Path) -> DeviceSpec:
 NO_DEVICE = "none"
 
 
+def is_no_device(value: str | Path) -> bool:
+    """Whether a ``device_file`` value (or a recorded device text) is :data:`NO_DEVICE`."""
+    return str(value).strip().lower() == NO_DEVICE
+
+
 def load_device_option(path: str | Path) -> DeviceSpec | None:
     """A node's ``device_file``: the device YAML, or None for :data:`NO_DEVICE` (the paper's
     model without the orthosis's own mass)."""
-    if str(path).strip().lower() == NO_DEVICE:
+    if is_no_device(path):
         return None
     return load_device(path)
 

@@ -57,10 +57,10 @@ def run_custom_data(files: dict[str, str], parameters: dict[str, dict[str, Any]]
     """custom_data entries for a run: each config file's text, the params file's text and the
     parameter overrides given on top of it (JSON, node name -> overrides). ``files["device"]``
     may be ``none`` (:data:`orthosis_ros.core.device.NO_DEVICE`): recorded as that word."""
-    from ..core.device import NO_DEVICE
+    from ..core.device import NO_DEVICE, is_no_device
 
-    data = {f"{_PREFIX}{key}.yaml": NO_DEVICE if key == "device" and
-            str(path).strip().lower() == NO_DEVICE else Path(path).read_text(encoding="utf-8")
+    data = {f"{_PREFIX}{key}.yaml": NO_DEVICE if key == "device" and is_no_device(path)
+            else Path(path).read_text(encoding="utf-8")
             for key, path in files.items()}
     data[f"{_PREFIX}parameters.json"] = json.dumps(parameters, sort_keys=True)
     if params_file is not None:
@@ -104,12 +104,12 @@ class RunConfig:
     @property
     def device_note(self) -> str:
         """One line on the device the models below wear, for a command's summary."""
-        from ..core.device import NO_DEVICE
+        from ..core.device import is_no_device
 
         if not self.device_recorded:
             return ("the bag does not record the device: recomputed without the orthosis's mass "
                     "(the bare body)")
-        if self.texts["device"].strip().lower() == NO_DEVICE:
+        if is_no_device(self.texts["device"]):
             return "the run left the orthosis's mass out (device_file none): the bare body"
         return "with the orthosis's own mass (the run's device file)"
 
@@ -118,13 +118,13 @@ class RunConfig:
 
         A run without the device gives ``"device": "none"`` (no file), and a bag that does not
         record it gives ``"none"`` too: the nodes then run as that bag's model is recomputed."""
-        from ..core.device import NO_DEVICE
+        from ..core.device import NO_DEVICE, is_no_device
 
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         paths = {"device": NO_DEVICE}
         for key, text in self.texts.items():
-            if key == "device" and text.strip().lower() == NO_DEVICE:
+            if key == "device" and is_no_device(text):
                 continue
             paths[key] = str(folder / f"{key}.yaml")
             Path(paths[key]).write_text(text, encoding="utf-8")
@@ -133,10 +133,10 @@ class RunConfig:
     def device(self):
         """The run's :class:`~orthosis_ros.core.device.DeviceSpec`, or None (no device, or not
         recorded: see :attr:`device_note`)."""
-        from ..core.device import NO_DEVICE, device_from_mapping
+        from ..core.device import device_from_mapping, is_no_device
 
         text = self.texts.get("device")
-        if text is None or text.strip().lower() == NO_DEVICE:
+        if text is None or is_no_device(text):
             return None
         try:
             return device_from_mapping(_load(text) or {})

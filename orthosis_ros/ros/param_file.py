@@ -325,12 +325,12 @@ def check_value(node: str, name: str, value: Value, spec: ParamSpec) -> None:
 
 
 def _file_value_rules(node: str, name: str, value: Value) -> None:
-    from ..core.device import NO_DEVICE
+    from ..core.device import NO_DEVICE, is_no_device
 
     v = value.value
     # device_file also takes "none": the orthosis's mass left out (core.device.NO_DEVICE)
     optional = name == "device_file"
-    if optional and isinstance(v, str) and v.strip().lower() == NO_DEVICE:
+    if optional and isinstance(v, str) and is_no_device(v):
         return
     if name.endswith("_file") and isinstance(v, str) and v and not Path(v).is_file():
         raise ConfigError(f"{value.where()}: {node}.{name}: {v!r}: no such file; allowed: an "
