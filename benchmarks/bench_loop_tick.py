@@ -58,8 +58,9 @@ def _wrap(store: dict, label: str, obj, name: str):
     return (lambda: setattr(obj, name, inner)) if own else (lambda: delattr(obj, name))
 
 
-def make_node(rate_hz: float):
-    """The configured (not activated) control_loop node on bringup's loop parameters."""
+def make_node(rate_hz: float, observer: str = "thread"):
+    """The configured (not activated) control_loop node on bringup's loop parameters (its
+    rows published by its own executor thread unless ``observer`` is ``process``)."""
     import rclpy
 
     import bench_nodes
@@ -67,7 +68,8 @@ def make_node(rate_hz: float):
     tmp = tempfile.mkdtemp(prefix="bench_loop_tick_")
     path = loop_params_file(bench_nodes.PARAMS, bench_nodes.node_overrides(rate_hz, "loop"),
                             os.path.join(tmp, "control_loop.yaml"))
-    rclpy.init(args=["--ros-args", "--params-file", path, "-p", "autostart:=false"])
+    rclpy.init(args=["--ros-args", "--params-file", path, "-p", "autostart:=false",
+                     "-p", f"observer:={observer}"])
     from orthosis_ros.nodes.control_loop import ControlLoopNode
     node = ControlLoopNode()
     node.trigger_configure()

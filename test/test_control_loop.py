@@ -665,7 +665,10 @@ def test_loop_node_skips_topics_nobody_subscribes_to_and_sends_every_row_once_on
     executor = SingleThreadedExecutor()
     node = probe = None
     try:
-        node = ControlLoopNode(parameter_overrides=[Parameter("autostart", value=False)])
+        # the node's own publisher (observer: thread), driven call by call here; the observer
+        # process publishes with the same TickPublisher
+        node = ControlLoopNode(parameter_overrides=[Parameter("autostart", value=False),
+                                                    Parameter("observer", value="thread")])
         node.trigger_configure()
         probe = rclpy.create_node("loop_skip_probe")
         executor.add_node(probe)
@@ -747,8 +750,11 @@ def test_loop_node_parameters_services_and_lifecycle(leased_domain):
         assert node.loop.controller.config.assist_level == 0.5  # taken up by the loop
 
         phase = []
-        probe.create_subscription(Float64MultiArray, "gait/phase",
-                                  lambda m: phase.append(m.data[0]), 1000)
+        sub = probe.create_subscription(Float64MultiArray, "gait/phase",
+                                        lambda m: phase.append(m.data[0]), 1000)
+        # the per-tick topics come from the loop's observer process: matched before the gait
+        # starts, or its first rows go to nobody (as bringup waits for every topic)
+        assert _spin_until(executor, lambda: sub.get_publisher_count() >= 1, 30.0)
 
         def call(srv, name, req):
             cli = probe.create_client(srv, name)

@@ -43,6 +43,7 @@ from typing import Callable, NamedTuple
 from .safety import SafetyLevel, SafetyLogic
 
 __all__ = ["DeadlineTimer", "ObservationRing", "ControlLoop", "ROW_FIELDS", "COL",
+           "INT_COLS",
            "SafetyEvent", "safety_state_string"]
 
 #: columns of an observation row (float64), in order
@@ -73,6 +74,9 @@ ROW_FIELDS = (
     "finished",
 )
 COL = {name: i for i, name in enumerate(ROW_FIELDS)}
+#: columns that are integers (the tick, its index in the cycle, the stamps in ns): carried
+#: exactly beside their float copy where rows are stored as float64
+INT_COLS = (COL["k"], COL["kc"], COL["stamp_ns"], COL["meas_stamp_ns"])
 _NO_READING = (0.0,) + (math.nan,) * 8
 
 

@@ -48,7 +48,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
+import subprocess
 import sys
+import tempfile
 import threading
 import time
 from functools import partial
@@ -56,29 +59,24 @@ from functools import partial
 import numpy as np
 import rclpy
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PointStamped
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64, Float64MultiArray, String
+from std_msgs.msg import Bool, String
 from std_srvs.srv import SetBool, Trigger
-from trajectory_msgs.msg import JointTrajectory
 
 from ..control.assist import AssistController
 from ..control.drive import Drive, guard_config, knee_model
 from ..control.driver_guard import DriverGuard
-from ..control.gait_clock import PHASE_LABELS, GaitClock
-from ..control.loop import ControlLoop, DeadlineTimer, ObservationRing
+from ..control.gait_clock import GaitClock
+from ..control.loop import INT_COLS, ROW_FIELDS, ControlLoop, DeadlineTimer, ObservationRing
 from ..control.safety import MeasuredBalance, SafetyLogic, measured_balance
 from ..core import fourbar as fb
 from ..core.body import load_body
 from ..core.device import load_device_option
 from ..core.gait import load_gait
 from ..ros import topics
-from ..ros.cdr_fields import Float64ArrayWriter, JointStateWriter
-from ..ros.heartbeat import HeartbeatWriter
+from ..control.shared_ring import SharedObservationRing
 from ..ros.graph import add_connections_service
-from ..ros.msg_conv import DRIVER_STATE_NAMES, KNEE_NAMES, MOTOR_NAMES, PINION_NAMES
 from ..ros.params import ParamSpec, config_path, declare_all
 from ..ros.spin import run_node
 from ..ros.takeup import DesignTakeUp
@@ -86,7 +84,8 @@ from ..ros.topics import DESIGN_TOPIC, design_qos
 from ..sim.plant import KneePlant, MotorConfig, winding_step
 from ..sim.sensors import SensorFaults
 from . import dynamics_node, gait_phase, safety_monitor, sim_driver
-from .loop_observation import Float64Writer, LoopObservation, PointXWriter, reference_cdr
+from .loop_observation import TICK_TOPICS, LoopObservation, TickPublisher, reference_cdr
+from .loop_observer import write_config
 
 __all__ = ["ControlLoopNode", "PARTS", "SHARED", "LOOP_SPECS", "SPECS", "UNSUPPORTED",
            "unsupported", "loop_parameters", "main"]
@@ -126,6 +125,11 @@ LOOP_SPECS = {
         0.0002, "the interpreter's thread switch interval while the loop runs: how long the "
         "loop thread, woken at its deadline, waits for another thread to hand over the GIL "
         "(CPython's default is 0.005 s)", 0.00001, 0.1, True),
+    "observer": ParamSpec(
+        "process", "who publishes the per-tick topics: 'process', a process of their own fed "
+        "by a ring in shared memory (orthosis_ros.nodes.loop_observer), which shares no "
+        "interpreter lock with the loop thread; 'thread', this node's executor thread",
+        read_only=True, choices=("process", "thread")),
     "stats_path": ParamSpec("", "npz of each tick's lateness and tick-to-command time, "
                             "written when the loop stops (benchmarks); empty = none"),
 }
@@ -201,9 +205,14 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
         self.p["loop"] = {name: flat[name] for name in LOOP_SPECS}
         # the loop reads the monitor's parameters and its own overrun limit from one mapping
         self.p["safety_monitor"]["overrun_fault_periods"] = flat["overrun_fault_periods"]
-        add_connections_service(self)
+        add_connections_service(self, extra=self._observer_counts)
         self.add_post_set_parameters_callback(self._apply)
         self.loop = None
+        self.ring = None
+        self.ticks = None  # TickPublisher with observer: thread
+        self.observer = None  # the observer process (observer: process)
+        self.observer_dir = None
+        self.observer_note = ""
         self.takeup = None  # DesignTakeUp while configured
         self.lock = threading.Lock()  # held by a tick, and by whatever changes the parts
         self.thread = None
@@ -283,7 +292,15 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
             balance = MeasuredBalance(body, gait, rate)
         except ValueError:
             balance = partial(measured_balance, body, gait)
-        self.ring = ObservationRing(lp["ring_ticks"])
+        if lp["observer"] == "process":
+            # the observer process maps the ring from a private directory (tmpfs if any)
+            base = "/dev/shm" if os.path.isdir("/dev/shm") else None
+            self.observer_dir = tempfile.mkdtemp(prefix="orthosis_loop_", dir=base)
+            self.ring = SharedObservationRing(os.path.join(self.observer_dir, "ring"),
+                                              lp["ring_ticks"], len(ROW_FIELDS), INT_COLS,
+                                              create=True)
+        else:
+            self.ring = ObservationRing(lp["ring_ticks"])
         self.loop = ControlLoop(clock, controller, drive,
                                 SafetyLogic(safety_monitor.SafetyMonitor._limits(sp)), balance,
                                 sp, self.ring)
@@ -291,7 +308,14 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
         self.mechanism = mech
         # a published design is built on a worker, swapped in between ticks (ros/takeup.py)
         self.takeup = DesignTakeUp(self._prepare_design, "control_loop")
-        self._make_interface()
+        try:
+            self._make_interface()
+        except RuntimeError as exc:  # the observer process did not come up
+            self.get_logger().error(f"configure failed: {exc}")
+            self._stop_observer()
+            self._stop_takeup()
+            self.loop = None
+            return TransitionCallbackReturn.FAILURE
         n = 1 << 20  # per-tick timing kept for the stats file (wraps after ~9 min at 2 kHz)
         # lateness, tick to command, tick (s), deadline from the start (s), deadlines skipped
         self.timing = np.zeros((n, 5))
@@ -299,32 +323,23 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _make_interface(self) -> None:
-        self.phase_writer = Float64ArrayWriter(PHASE_LABELS, "gait_phase")
-        token = self.p["loop"]["run_token"]  # the frame_id, as the nodes' messages carry it
-        self.cmd_writer = JointStateWriter(KNEE_NAMES, frame_id=token)
-        self.motor_writer = JointStateWriter(PINION_NAMES, ("velocity", "effort"), frame_id=token)
-        self.out_writer = Float64ArrayWriter(dynamics_node.OUTPUT_LABELS, "dynamics_output")
-        self.js_writer = JointStateWriter(DRIVER_STATE_NAMES, frame_id=token)
-        self.motor_writer_states = JointStateWriter(MOTOR_NAMES, ("effort",), frame_id=token)
-        self.status_writer = Float64ArrayWriter(sim_driver.STATUS_LABELS, "driver_status")
-        depth = self.p["loop"]["observation_depth"]
-
-        def pub(msg_type, topic, _depth):
-            return self.create_publisher(msg_type, topic, depth)
-        self.pubs = [
-            pub(JointTrajectory, topics.GAIT_REFERENCE, 10),
-            pub(Float64MultiArray, topics.GAIT_PHASE, 10),
-            pub(JointState, topics.KNEE_COMMAND, 10),
-            pub(JointState, topics.MOTOR_COMMAND, 10),
-            pub(Float64MultiArray, topics.DYNAMICS_OUTPUT, 10),
-            pub(JointState, topics.JOINT_STATES, 10),
-            pub(JointState, topics.MOTOR_STATES, 10),
-            pub(Float64MultiArray, topics.DRIVER_STATUS, 10),
-            pub(PointStamped, topics.ZMP, 10),
-            pub(Float64, topics.DBM, 10),
-            pub(DiagnosticStatus, topics.SAFETY_STATE, 10),
-            pub(DiagnosticArray, topics.DIAGNOSTICS, 10),
-        ]
+        lp = self.p["loop"]
+        token = lp["run_token"]  # the frame_id, as the nodes' messages carry it
+        depth = lp["observation_depth"]
+        self.last_hb_pub = -math.inf
+        self.pending_events, self.partial_line, self.events_dropped = [], b"", 0
+        if lp["observer"] == "thread":
+            self.ticks = TickPublisher(self, token, depth, self.ref_cdr)
+            self.phase_writer, self.heartbeat = self.ticks.phase_writer, self.ticks.heartbeat
+            self.pub_diag = self.ticks.pub_diag
+            self.pubs = list(self.ticks.pubs)
+            self.own_pubs = []
+        else:
+            # safety/state and the per-tick topics are the observer's; the driver's and the
+            # loop's diagnostics are this node's (/diagnostics has many writers)
+            self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, depth)
+            self.pubs = self.own_pubs = [self.pub_diag]
+            self._start_observer(token, depth)
         # the end of a finite gait, as the gait-phase node sends it (transient local)
         self.pub_finished = self.create_publisher(Bool, topics.GAIT_FINISHED,
                                                   topics.latched_qos())
@@ -332,15 +347,6 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
         self.finished_sent = False
         self.finished_at = None
         self.pub_finished.publish(Bool(data=False))  # a late joiner learns this run is on
-        self.heartbeat = HeartbeatWriter(self.p["loop"]["run_token"])
-        self.last_hb_pub = -math.inf
-        self.raw_pubs = [pub.handle.publish_raw for pub in self.pubs[:10]]
-        self.zmp_writer, self.dbm_writer = PointXWriter("world"), Float64Writer()
-        self.msg_diag = DiagnosticArray()
-        self.msg_diag.status = [DiagnosticStatus(
-            name="orthosis/safety_monitor", hardware_id="orthosis",
-            values=[KeyValue(key=k) for k in ("reasons", "dbm_m", "stale", "stale_age_s",
-                                              "joint_states_stamp")])]
         self.msg_driver_diag = DiagnosticArray()
         self.msg_driver_diag.status = [DiagnosticStatus(name=topics.DRIVER_DIAGNOSTICS_NAME,
                                                         hardware_id="orthosis")]
@@ -358,6 +364,79 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
         period = self.p["loop"]["publish_period_s"]
         self.rows_per_publish = max(1, int(round(4 * period * self.p["loop"]["rate_hz"])))
         self.pub_timer = self.create_timer(period, self.publish)
+
+    def _start_observer(self, token: str, depth: int) -> None:
+        """Start the observer process on the ring (same namespace, ``<name>_observer``, the
+        topic remaps this process was given), time-shared whatever this process runs at."""
+        cfg = os.path.join(self.observer_dir, "observer.npz")
+        write_config(cfg, self.ring.path, token, depth, self.p["loop"]["publish_period_s"],
+                     self.ref_cdr, os.getpid())
+        ros_args = ["--ros-args", "-r", f"__ns:={self.get_namespace()}",
+                    "-r", f"__node:={self.get_name()}_observer", *_topic_remaps(sys.argv)]
+        env = dict(os.environ)
+        env.pop("ORTHOSIS_RT_PRIORITY", None)  # observation is not on the control path
+        # its standard input carries the safety events (LoopObservation._send_events)
+        self.observer = subprocess.Popen(
+            [sys.executable, "-m", "orthosis_ros.nodes.loop_observer", cfg, *ros_args],
+            env=env, stdin=subprocess.PIPE)
+        os.set_blocking(self.observer.stdin.fileno(), False)
+        self.observer_note = ""
+        # configured once it is up: a row the loop writes from then on is published (as the
+        # node's own publisher would); its start-up (importing rclpy) takes a second or two
+        end = time.monotonic() + OBSERVER_START_TIMEOUT_S
+        while self.ring.reader_beat_ns == 0:
+            if self.observer.poll() is not None:
+                raise RuntimeError(f"the loop's observer process exited with status "
+                                   f"{self.observer.returncode} at its start")
+            if time.monotonic() > end:
+                raise RuntimeError(f"the loop's observer process did not start in "
+                                   f"{OBSERVER_START_TIMEOUT_S:g} s")
+            time.sleep(0.01)
+
+    def _observer_counts(self) -> dict:
+        """The observer's publishers' matched subscriptions (``~/connections``)."""
+        ring = self.ring
+        if self.observer is None or not isinstance(ring, SharedObservationRing):
+            return {}
+        counts = ring.counts(len(TICK_TOPICS))
+        return {"pub": {self.resolve_topic_name(name): n
+                        for (_, name), n in zip(TICK_TOPICS, counts)}}
+
+    def observer_state(self) -> str:
+        """``running``, ``exited <status>`` or ``none`` (observer: thread)."""
+        if self.observer is None:
+            return self.observer_note or "none"
+        rc = self.observer.poll()
+        return "running" if rc is None else f"exited {rc}"
+
+    def _stop_observer(self, drain_s: float = 3.0) -> None:
+        """Close the ring, let the observer send what is left and exit; then remove the
+        ring. SIGTERM, then SIGKILL, for one that does not."""
+        if self.observer is not None:
+            if self.loop is not None:
+                self.publish()  # the last events
+            self.ring.close()
+            proc = self.observer
+            try:
+                proc.stdin.close()  # end of the events: the observer sends the rest, exits
+            except OSError:
+                pass
+            try:
+                proc.wait(timeout=drain_s)
+            except subprocess.TimeoutExpired:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=2.0)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+            self.observer_note = f"exited {proc.returncode}"
+            self.observer = None
+        if self.observer_dir is not None:
+            if isinstance(self.ring, SharedObservationRing):
+                self.ring.unlink()
+            shutil.rmtree(self.observer_dir, ignore_errors=True)
+            self.observer_dir = None
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
         self.active = True
@@ -377,7 +456,14 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
 
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
         self._stop_thread()
-        while self.ring.head > self.ring.tail:  # what the loop wrote before it stopped
+        if self.ticks is not None:
+            while self.ring.head > self.ring.tail:  # what the loop wrote before it stopped
+                self.publish()
+        else:  # the observer sends the rest (a dead one never will: bounded wait)
+            end = time.monotonic() + 2.0
+            while self.ring.head > self.ring.tail and self.observer_state() == "running" \
+                    and time.monotonic() < end:
+                time.sleep(0.01)
             self.publish()
         return super().on_deactivate(state)
 
@@ -387,7 +473,11 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
             self.destroy_subscription(s)
         for s in self.loop_services:
             self.destroy_service(s)
-        for p in self.pubs + self.pubs_extra:
+        self._stop_observer()
+        if self.ticks is not None:
+            self.ticks.destroy()
+            self.ticks = None
+        for p in self.own_pubs + self.pubs_extra:
             self.destroy_publisher(p)
         self.destroy_timer(self.pub_timer)
         self._stop_takeup()
@@ -396,6 +486,7 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
 
     def on_shutdown(self, state: State) -> TransitionCallbackReturn:
         self._stop_thread()
+        self._stop_observer()
         return TransitionCallbackReturn.SUCCESS
 
     def _stop_takeup(self) -> None:
@@ -405,6 +496,7 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
 
     def destroy_node(self):
         self._stop_thread()
+        self._stop_observer()
         self._stop_takeup()
         return super().destroy_node()
 
@@ -447,6 +539,8 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
                 "observations_written": ring.head if ring else 0,
                 "observations_overwritten": ring.overwritten if ring else 0,
                 "observations_decimated": ring.decimated if ring else 0,
+                "observations_before_observer": getattr(ring, "skipped", 0) if ring else 0,
+                "observer": self.observer_state(),
                 "safety_events": list(loop.log) if loop else []}
 
     def _write_stats(self) -> None:
@@ -553,6 +647,29 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
 
 
 LOOP_THREAD_NAME = "orthosis_loop"
+#: how long configure waits for the observer process to be up (s): its start-up, importing
+#: rclpy, takes 1-3 s here, longer on a loaded machine
+OBSERVER_START_TIMEOUT_S = 30.0
+
+
+def _topic_remaps(argv) -> list[str]:
+    """The ``-r``/``--remap`` rules of ``argv``'s ``--ros-args`` that rename topics (not the
+    node's name or namespace), for the observer process to publish where this node would."""
+    out, ros, i = [], False, 0
+    argv = list(argv)
+    while i < len(argv):
+        a = argv[i]
+        if a == "--ros-args":
+            ros = True
+        elif a == "--":
+            ros = False
+        elif ros and a in ("-r", "--remap") and i + 1 < len(argv):
+            rule = argv[i + 1]
+            if not rule.split(":=", 1)[0].rsplit(":", 1)[-1].startswith("__"):
+                out += ["-r", rule]
+            i += 1
+        i += 1
+    return out
 
 
 def _name_thread(name: str) -> None:

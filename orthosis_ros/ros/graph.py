@@ -106,15 +106,21 @@ def _never_called(_msg) -> None:
                          "executor")
 
 
-def add_connections_service(node):
+def add_connections_service(node, extra=None):
     """``~/connections`` (std_srvs/Trigger): :func:`connection_counts` as JSON in ``message``.
 
     ``orthosis bringup --mode multi`` starts the gait once every node reports its pipeline
-    topics matched (see :func:`orthosis_ros.ros.run_graph.unmatched`).
+    topics matched (see :func:`orthosis_ros.ros.run_graph.unmatched`). ``extra()``, if given,
+    returns more ``{"pub": {topic: n}}`` counts, merged in: the publishers of a helper process
+    that publishes for the node (the control loop's observer).
     """
     from std_srvs.srv import Trigger
 
     def on_call(_req, res):
-        res.success, res.message = True, json.dumps(connection_counts(node))
+        counts = connection_counts(node)
+        if extra is not None:
+            for kind, more in extra().items():
+                counts.setdefault(kind, {}).update(more)
+        res.success, res.message = True, json.dumps(counts)
         return res
     return node.create_service(Trigger, CONNECTIONS_SERVICE, on_call)
