@@ -23,9 +23,10 @@ One writer, one reader, no lock:
 - the reader's counters (``tail``, overwritten, decimated) and the subscriber counts it sees
   go back into the header, so the writer's process can report them.
 
-Same semantics as :class:`orthosis_ros.control.loop.ObservationRing`: a reader more than
-``capacity`` rows behind loses the oldest; more than ``decimate_above`` behind, it takes every
-other row until it has caught up.
+Same semantics as :class:`orthosis_ros.control.loop.ObservationRing` of ``capacity - 1`` rows
+(one slot is the writer's: it may be writing the next row there): a reader more than that
+behind loses the oldest; more than ``decimate_above`` behind, it takes every other row until
+it has caught up.
 """
 
 from __future__ import annotations
@@ -145,11 +146,12 @@ class SharedObservationRing:
         """The rows to publish now, oldest first (at most ``limit``), each a list with its
         integer columns as Python ints."""
         hdr, cap = self.hdr, self.capacity
+        keep = cap - 1  # the slot of row ``head`` may be being written
         head, tail = int(hdr[_HEAD]), int(hdr[_TAIL])
         over = 0
-        if head - tail > cap:  # lapped: the oldest rows are gone
-            over = head - tail - cap
-            tail = head - cap
+        if head - tail > keep:  # lapped: the oldest rows are gone
+            over = head - tail - keep
+            tail = head - keep
         behind = head - tail
         step = 2 if behind > self.decimate_above else 1
         n = behind if limit is None else min(behind, limit * step)
@@ -157,13 +159,11 @@ class SharedObservationRing:
         slots = idx % cap
         rows = self.rows[slots].tolist()
         ints = self.ints[slots].tolist() if self.int_cols else None
-        # a slot reused while it was copied is dropped, never published torn
-        # (slot j is rewritten while the writer puts row j + capacity, before head passes it)
-        oldest_safe = int(hdr[_HEAD]) - cap + 1
+        # a slot the writer reached while it was copied (row j's slot is rewritten while row
+        # j + capacity is put, before head passes it) is dropped, never published torn
+        oldest_safe = int(hdr[_HEAD]) - keep
         first = int(np.searchsorted(idx, oldest_safe, side="left")) if oldest_safe > tail \
             else 0
-        if first:
-            over += int(idx[first - 1] - tail) + 1
         out = rows[first:]
         if ints is not None:
             cols = self.int_cols
@@ -171,7 +171,7 @@ class SharedObservationRing:
                 for c, v in zip(cols, iv):
                     r[c] = v
         hdr[_DECIM] += n - len(idx)
-        hdr[_OVER] += over
+        hdr[_OVER] += over + first
         hdr[_TAIL] = tail + n
         return out
 
