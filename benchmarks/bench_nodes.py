@@ -509,7 +509,20 @@ def sleep_loop_missed(rate_hz: float, seconds: float
     deadlines (no ROS), run alone. (share of periods woken more than one period late in %,
     worst lateness in us, lateness p50/p99/max in us: the floor of the loop's tick-start
     jitter; its thread's CPU as a share of one core: what waking at the rate costs alone, the
-    floor of the loop thread's CPU)."""
+    floor of the loop thread's CPU). With ``--loop-priority`` it runs at the loop thread's
+    SCHED_FIFO priority (a time-shared floor beside a real-time loop would flatter the loop),
+    then goes back to time-sharing."""
+    prio = LOOP_PRIORITY[0]
+    if prio > 0:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    try:
+        return _sleep_loop(rate_hz, seconds)
+    finally:
+        if prio > 0:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def _sleep_loop(rate_hz: float, seconds: float) -> tuple[float, float, list[float], float]:
     period = 1.0 / rate_hz
     n = int(rate_hz * seconds)
     c0 = time.thread_time()

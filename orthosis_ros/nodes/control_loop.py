@@ -12,10 +12,14 @@ and unprefixed, ``rate_hz`` up to 2 kHz here), their services (``gait/start``, `
 ``gait/pause``, ``safety/reset``, this node's lifecycle) and their topics (``gait/reference``,
 ``gait/phase``, ``knee/command``, ``motor/command``, ``dynamics/output``, ``joint_states``,
 ``driver/status``, ``zmp``, ``dynamic_balance_margin``, ``safety/state``, ``diagnostics``),
-byte for byte as the nodes write them. A tick's results go to an
-:class:`orthosis_ros.control.loop.ObservationRing`; a timer of the node's executor (another
-thread than the loop's) publishes them every ``publish_period_s``, decimating when it has
-fallen behind by half the ring and counting what it dropped. A topic with no subscription
+byte for byte as the nodes write them. A tick's results go to a ring the loop writes; by
+default (``observer: process``) a ring in shared memory
+(:class:`orthosis_ros.control.shared_ring.SharedObservationRing`) that the observer process
+(:mod:`orthosis_ros.nodes.loop_observer`, started and stopped with the node) publishes every
+``publish_period_s`` with the safety events this node sends it in order, so no publishing
+shares the loop thread's interpreter lock; with ``observer: thread``, an
+:class:`orthosis_ros.control.loop.ObservationRing` this node's executor timer publishes. Either
+decimates when it has fallen behind by half the ring and counts what it dropped. A topic with no subscription
 matched at that call is neither serialised nor published (the heartbeat's sequence still
 counts every evaluation); a subscriber gets every row from the call after it matched.
 ``/diagnostics`` also carries an ``orthosis/control_loop`` status (ticks, missed periods,
@@ -48,10 +52,7 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 from functools import partial
@@ -68,14 +69,13 @@ from ..control.assist import AssistController
 from ..control.drive import Drive, guard_config, knee_model
 from ..control.driver_guard import DriverGuard
 from ..control.gait_clock import GaitClock
-from ..control.loop import INT_COLS, ROW_FIELDS, ControlLoop, DeadlineTimer, ObservationRing
+from ..control.loop import ControlLoop, DeadlineTimer, ObservationRing
 from ..control.safety import MeasuredBalance, SafetyLogic, measured_balance
 from ..core import fourbar as fb
 from ..core.body import load_body
 from ..core.device import load_device_option
 from ..core.gait import load_gait
 from ..ros import topics
-from ..control.shared_ring import SharedObservationRing
 from ..ros.graph import add_connections_service
 from ..ros.params import ParamSpec, config_path, declare_all
 from ..ros.spin import run_node
@@ -84,8 +84,8 @@ from ..ros.topics import DESIGN_TOPIC, design_qos
 from ..sim.plant import KneePlant, MotorConfig, winding_step
 from ..sim.sensors import SensorFaults
 from . import dynamics_node, gait_phase, safety_monitor, sim_driver
-from .loop_observation import TICK_TOPICS, LoopObservation, TickPublisher, reference_cdr
-from .loop_observer import write_config
+from .loop_observation import LoopObservation, TickPublisher, reference_cdr
+from .observer_link import ObserverLink
 
 __all__ = ["ControlLoopNode", "PARTS", "SHARED", "LOOP_SPECS", "SPECS", "UNSUPPORTED",
            "unsupported", "loop_parameters", "main"]
@@ -191,7 +191,7 @@ def loop_parameters(sections: dict[str, dict]) -> dict:
     return out
 
 
-class ControlLoopNode(LoopObservation, LifecycleNode):
+class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__("control_loop", **kwargs)
         flat = declare_all(self, SPECS, self._cross_check)
@@ -292,15 +292,8 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
             balance = MeasuredBalance(body, gait, rate)
         except ValueError:
             balance = partial(measured_balance, body, gait)
-        if lp["observer"] == "process":
-            # the observer process maps the ring from a private directory (tmpfs if any)
-            base = "/dev/shm" if os.path.isdir("/dev/shm") else None
-            self.observer_dir = tempfile.mkdtemp(prefix="orthosis_loop_", dir=base)
-            self.ring = SharedObservationRing(os.path.join(self.observer_dir, "ring"),
-                                              lp["ring_ticks"], len(ROW_FIELDS), INT_COLS,
-                                              create=True)
-        else:
-            self.ring = ObservationRing(lp["ring_ticks"])
+        self.ring = self._shared_ring(lp["ring_ticks"]) if lp["observer"] == "process" \
+            else ObservationRing(lp["ring_ticks"])
         self.loop = ControlLoop(clock, controller, drive,
                                 SafetyLogic(safety_monitor.SafetyMonitor._limits(sp)), balance,
                                 sp, self.ring)
@@ -364,79 +357,6 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
         period = self.p["loop"]["publish_period_s"]
         self.rows_per_publish = max(1, int(round(4 * period * self.p["loop"]["rate_hz"])))
         self.pub_timer = self.create_timer(period, self.publish)
-
-    def _start_observer(self, token: str, depth: int) -> None:
-        """Start the observer process on the ring (same namespace, ``<name>_observer``, the
-        topic remaps this process was given), time-shared whatever this process runs at."""
-        cfg = os.path.join(self.observer_dir, "observer.npz")
-        write_config(cfg, self.ring.path, token, depth, self.p["loop"]["publish_period_s"],
-                     self.ref_cdr, os.getpid())
-        ros_args = ["--ros-args", "-r", f"__ns:={self.get_namespace()}",
-                    "-r", f"__node:={self.get_name()}_observer", *_topic_remaps(sys.argv)]
-        env = dict(os.environ)
-        env.pop("ORTHOSIS_RT_PRIORITY", None)  # observation is not on the control path
-        # its standard input carries the safety events (LoopObservation._send_events)
-        self.observer = subprocess.Popen(
-            [sys.executable, "-m", "orthosis_ros.nodes.loop_observer", cfg, *ros_args],
-            env=env, stdin=subprocess.PIPE)
-        os.set_blocking(self.observer.stdin.fileno(), False)
-        self.observer_note = ""
-        # configured once it is up: a row the loop writes from then on is published (as the
-        # node's own publisher would); its start-up (importing rclpy) takes a second or two
-        end = time.monotonic() + OBSERVER_START_TIMEOUT_S
-        while self.ring.reader_beat_ns == 0:
-            if self.observer.poll() is not None:
-                raise RuntimeError(f"the loop's observer process exited with status "
-                                   f"{self.observer.returncode} at its start")
-            if time.monotonic() > end:
-                raise RuntimeError(f"the loop's observer process did not start in "
-                                   f"{OBSERVER_START_TIMEOUT_S:g} s")
-            time.sleep(0.01)
-
-    def _observer_counts(self) -> dict:
-        """The observer's publishers' matched subscriptions (``~/connections``)."""
-        ring = self.ring
-        if self.observer is None or not isinstance(ring, SharedObservationRing):
-            return {}
-        counts = ring.counts(len(TICK_TOPICS))
-        return {"pub": {self.resolve_topic_name(name): n
-                        for (_, name), n in zip(TICK_TOPICS, counts)}}
-
-    def observer_state(self) -> str:
-        """``running``, ``exited <status>`` or ``none`` (observer: thread)."""
-        if self.observer is None:
-            return self.observer_note or "none"
-        rc = self.observer.poll()
-        return "running" if rc is None else f"exited {rc}"
-
-    def _stop_observer(self, drain_s: float = 3.0) -> None:
-        """Close the ring, let the observer send what is left and exit; then remove the
-        ring. SIGTERM, then SIGKILL, for one that does not."""
-        if self.observer is not None:
-            if self.loop is not None:
-                self.publish()  # the last events
-            self.ring.close()
-            proc = self.observer
-            try:
-                proc.stdin.close()  # end of the events: the observer sends the rest, exits
-            except OSError:
-                pass
-            try:
-                proc.wait(timeout=drain_s)
-            except subprocess.TimeoutExpired:
-                proc.terminate()
-                try:
-                    proc.wait(timeout=2.0)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-            self.observer_note = f"exited {proc.returncode}"
-            self.observer = None
-        if self.observer_dir is not None:
-            if isinstance(self.ring, SharedObservationRing):
-                self.ring.unlink()
-            shutil.rmtree(self.observer_dir, ignore_errors=True)
-            self.observer_dir = None
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
         self.active = True
@@ -647,29 +567,6 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
 
 
 LOOP_THREAD_NAME = "orthosis_loop"
-#: how long configure waits for the observer process to be up (s): its start-up, importing
-#: rclpy, takes 1-3 s here, longer on a loaded machine
-OBSERVER_START_TIMEOUT_S = 30.0
-
-
-def _topic_remaps(argv) -> list[str]:
-    """The ``-r``/``--remap`` rules of ``argv``'s ``--ros-args`` that rename topics (not the
-    node's name or namespace), for the observer process to publish where this node would."""
-    out, ros, i = [], False, 0
-    argv = list(argv)
-    while i < len(argv):
-        a = argv[i]
-        if a == "--ros-args":
-            ros = True
-        elif a == "--":
-            ros = False
-        elif ros and a in ("-r", "--remap") and i + 1 < len(argv):
-            rule = argv[i + 1]
-            if not rule.split(":=", 1)[0].rsplit(":", 1)[-1].startswith("__"):
-                out += ["-r", rule]
-            i += 1
-        i += 1
-    return out
 
 
 def _name_thread(name: str) -> None:

@@ -7,9 +7,7 @@ uses. A topic nobody subscribes to is neither serialised nor published.
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import struct
 import time
 
@@ -35,8 +33,7 @@ from .dynamics_node import OUTPUT_LABELS
 from .sim_driver import STATUS_LABELS
 
 __all__ = ["LoopObservation", "TickPublisher", "TICK_TOPICS", "PointXWriter", "Float64Writer",
-           "reference_cdr", "stamp_reference", "encode_event", "decode_event",
-           "MAX_PENDING_EVENTS"]
+           "reference_cdr", "stamp_reference", "encode_event", "decode_event"]
 
 
 class LoopObservation:
@@ -102,32 +99,6 @@ class LoopObservation:
                                int(loop.hb_level), tuple(loop.hb_reasons),
                                bool(loop.safety.latched), loop.reset_count)
 
-    def _send_events(self, events) -> None:
-        """The events to the observer process, one JSON line (a full pipe: kept for the next
-        call, the oldest dropped past :data:`MAX_PENDING_EVENTS` and counted)."""
-        pending = self.pending_events
-        pending.extend(encode_event(ev) for ev in events)
-        over = len(pending) - MAX_PENDING_EVENTS
-        if over > 0:
-            del pending[:over]
-            self.events_dropped += over
-        proc = self.observer
-        if proc is None or proc.poll() is not None or not pending:
-            return
-        line = self.partial_line or \
-            f"{time.monotonic_ns()} {json.dumps(pending)}\n".encode()
-        if not self.partial_line:
-            pending.clear()
-        try:
-            n = os.write(proc.stdin.fileno(), line)
-        except BlockingIOError:  # the pipe is full: the whole line next time
-            n = 0
-        except OSError:  # the observer has gone
-            self.partial_line = b""
-            return
-        # what a full pipe did not take goes first next time (a line is never split up)
-        self.partial_line = line[n:]
-
     def _publish_driver_diag(self, p_diag, now: float) -> None:
         """The guard's mode, latch and what it saw, as the driver node sends them: on change,
         and once a second."""
@@ -178,10 +149,6 @@ TICK_TOPICS = ((JointTrajectory, topics.GAIT_REFERENCE), (Float64MultiArray, top
                (JointState, topics.MOTOR_STATES), (Float64MultiArray, topics.DRIVER_STATUS),
                (PointStamped, topics.ZMP), (Float64, topics.DBM),
                (DiagnosticStatus, topics.SAFETY_STATE), (DiagnosticArray, topics.DIAGNOSTICS))
-#: events waiting for the observer process at most (a dead or stuck one: the oldest dropped)
-MAX_PENDING_EVENTS = 8192
-
-
 def encode_event(ev: SafetyEvent) -> list:
     """A :class:`SafetyEvent` as JSON values (:func:`decode_event` inverts it)."""
     return [ev.k, ev.state, int(ev.level), list(ev.reasons), ev.dbm_m, list(ev.stale),

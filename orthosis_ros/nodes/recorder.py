@@ -12,6 +12,8 @@ Parameters (all with defaults, checked when the node starts):
 
 Messages are taken serialised (no decode/encode on the hot path) and written with the CDR
 length the middleware delivered, less the padding the encapsulation header declares. The
+recorder process reads its subscriptions in a loop (:meth:`Recorder.poll`, no executor
+callback per message), each message logged at the time the middleware received it. The
 publishers' offered QoS is stored as rosbag2 does. SIGINT and SIGTERM finalise the bag (summary,
 ``rosbag2`` metadata record, ``metadata.yaml``).
 """
@@ -22,7 +24,11 @@ import sys
 import time
 from typing import Any
 
-__all__ = ["Recorder", "main", "cdr_payload", "exact_cdr"]
+__all__ = ["Recorder", "main", "cdr_payload", "exact_cdr", "POLL_PERIOD_S"]
+
+#: the recorder process reads its subscriptions this often when they were empty (s): at 1 kHz
+#: a topic holds 2-3 messages by then, far below the queue depth
+POLL_PERIOD_S = 0.002
 
 
 def cdr_payload(data: bytes) -> bytes:
@@ -62,8 +68,16 @@ class Recorder:
     """The node: one raw subscription per topic, writing into a :class:`BagWriter`."""
 
     def __init__(self, node_name: str = "recorder", *,
-                 custom_data: dict[str, str] | None = None, **node_kwargs: Any) -> None:
-        """``custom_data`` goes into the bag's rosbag2 metadata (bringup stores its configs)."""
+                 custom_data: dict[str, str] | None = None, polled: bool = False,
+                 **node_kwargs: Any) -> None:
+        """``custom_data`` goes into the bag's rosbag2 metadata (bringup stores its configs).
+
+        ``polled``: the subscriptions are read by :meth:`poll` (the recorder process's loop),
+        not by an executor's callbacks: an executor dispatch cost 0.36-0.45 ms of CPU per
+        message here (SingleThreadedExecutor), so at 1 kHz, eleven messages a tick, a recorder
+        of callbacks could not keep up on a core; a take costs tens of microseconds. Each
+        message is then logged at the time the middleware received it (its message info's
+        ``received_timestamp``), not when the batch was read."""
         from rclpy.node import Node
         from rcl_interfaces.msg import ParameterDescriptor
         from ..recording.bag import BagWriter, message_class
@@ -80,7 +94,8 @@ class Recorder:
         types = list(declare("types", [""], "pkg/msg/Type of each topic, same order"))
         flush_interval_s = float(declare("flush_interval_s", 1.0, "longest s between flushes"))
         chunk_size_bytes = int(declare("chunk_size_bytes", 1 << 20, "uncompressed chunk size"))
-        depth = int(declare("depth", 100, "subscription queue depth"))
+        depth = int(declare("depth", 1000, "subscription queue depth (messages a topic may "
+                            "hold before the recorder reads them)"))
         reliability = declare("reliability", "reliable", "reliable or best_effort")
 
         topics = [t for t in topics if t]
@@ -120,6 +135,10 @@ class Recorder:
         latched = QoSProfile(depth=depth, reliability=qos.reliability,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.subscriptions = []
+        self.polled, self._polled_subs = None, []
+        if polled:
+            from ..ros.graph import PolledInputs
+            self.polled = PolledInputs(node)
         for topic, type_name in zip(topics, types):
             offered = [info.qos_profile for info in node.get_publishers_info_by_topic(topic)]
             self.writer.add_topic(topic, type_name, offered or None)
@@ -127,9 +146,14 @@ class Recorder:
             # so what it sent before the recorder started is recorded too
             tl = offered and all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL
                                  for o in offered)
-            self.subscriptions.append(node.create_subscription(
-                classes[topic], topic, self._callback(topic), latched if tl else qos,
-                raw=True))
+            if self.polled is not None:
+                sub = self.polled.add(classes[topic], topic, latched if tl else qos, raw=True)
+                self.subscriptions.append(sub)
+                self._polled_subs.append((sub, topic, classes[topic]))
+            else:
+                self.subscriptions.append(node.create_subscription(
+                    classes[topic], topic, self._callback(topic), latched if tl else qos,
+                    raw=True))
         node.get_logger().info(f"recording {len(topics)} topics to {self.bag_path}")
 
     def _callback(self, topic: str):
@@ -145,6 +169,27 @@ class Recorder:
 
         return on_message
 
+    def poll(self) -> int:
+        """Take every message waiting on every topic and write them in the order the
+        middleware received them (``polled`` recorders); returns how many."""
+        batch = []
+        now_ns = self.node.get_clock().now().nanoseconds  # where the middleware gives none
+        for sub, topic, cls in self._polled_subs:
+            with sub.handle:
+                while (taken := sub.handle.take_message(cls, True)) is not None:
+                    data, info = taken
+                    batch.append((info.get("received_timestamp") or now_ns, topic, data, cls))
+        if not batch:
+            return 0
+        batch.sort(key=lambda m: m[0])
+        write = self.writer.write_cdr
+        for t_ns, topic, data, cls in batch:
+            data = cdr_payload(data)
+            if data and data[-1] == 0:  # maybe undeclared trailing zeros: cut to the CDR
+                data = exact_cdr(data, cls)
+            write(topic, data, t_ns)
+        return len(batch)
+
     def close(self) -> None:
         """Finalise the bag; safe to call twice."""
         if not self.writer.closed:
@@ -152,6 +197,8 @@ class Recorder:
 
     def destroy(self) -> None:
         self.close()
+        if self.polled is not None:
+            self.polled.destroy()
         self.node.destroy_node()
 
 
@@ -179,11 +226,18 @@ def main(argv: list[str] | None = None) -> int:
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     recorder = None
     try:
-        recorder = Recorder()
-        executor = SingleThreadedExecutor()
+        recorder = Recorder(polled=True)
+        executor = SingleThreadedExecutor()  # the node's parameter services only
         executor.add_node(recorder.node)
+        last_spin = 0.0
         while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+            if not recorder.poll():
+                time.sleep(POLL_PERIOD_S)
+            now = time.monotonic()
+            if now - last_spin >= 0.05:
+                executor.spin_once(timeout_sec=0.0)
+                last_spin = now
+        recorder.poll()  # what came before the signal
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as exc:
