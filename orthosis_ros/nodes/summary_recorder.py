@@ -2,8 +2,9 @@
 bringup's own process (no executable of its own), a thin shell over the ROS-free
 :class:`orthosis_ros.control.run_summary.RunSummary`. Commands, joint states, dynamics
 outputs, DBM, safety and driver states go into the summary; the gait estimates and the
-wearer's truth into :func:`orthosis_ros.control.run_summary.phase_errors`; with a rerun
-stream, it forwards them to it.
+wearer's truth into :class:`orthosis_ros.control.run_summary.PhaseErrorStats`, each message
+as it comes: nothing is kept per message, so this process stays flat however long the run
+(issue 15 item 11); with a rerun stream, it forwards them to it.
 
 rclpy and the message types are imported when the node is made (bringup imports this module
 only once the params file has been checked).
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 import time
 
-from ..control.run_summary import RunSummary, phase_errors
+from ..control.run_summary import PhaseErrorStats, RunSummary
 from ..ros import topics
 
 __all__ = ["SummaryRecorder"]
@@ -40,12 +41,9 @@ class SummaryRecorder:
         self.stats = RunSummary(capacity)
         self.last_reference = time.monotonic()
         stats = self.stats
-        #: (stamp ns, phase, confidence, cadence strides/s) of each gait/estimate
-        self.estimates: list[tuple[int, float, float, float]] = []
-        #: stamp ns -> the wearer's (time s, true phase, true cadence strides/s) then
-        self.truth: dict[int, tuple[float, float, float]] = {}
-        #: the wearer's time (s) of the schedule's first change of cadence, if any
-        self.cadence_change_t_s: float | None = None
+        #: gait/estimate against wearer/truth, paired by stamp as they come
+        self.phase = PhaseErrorStats()
+        phase = self.phase
 
         def ns(stamp):
             return stamp.sec * 1_000_000_000 + stamp.nanosec
@@ -90,6 +88,22 @@ class SummaryRecorder:
             try:
                 stats.dbm(float64_value(data))
             except ValueError:
+                pass
+
+        def on_estimate(data):  # (time, phase, cadence, confidence, t_cycle, sec, nanosec)
+            try:
+                v = float64_array_values(data)
+                if len(v) >= 7:
+                    phase.estimate(int(v[5]) * 1_000_000_000 + int(v[6]), v[1], v[3], v[2])
+            except (ValueError, OverflowError):  # not decodable, a non-finite stamp
+                pass
+
+        def on_truth(data):  # (sec, nanosec, t, phase, cadence, phase accel)
+            try:
+                v = float64_array_values(data)
+                if len(v) >= 5:
+                    phase.truth(int(v[0]) * 1_000_000_000 + int(v[1]), v[2], v[3], v[4])
+            except (ValueError, OverflowError):
                 pass
 
         def on_ref(_data):  # raw: counted, never converted
@@ -137,13 +151,21 @@ class SummaryRecorder:
         ]
         # only in the estimator / wearer modes: not waited for before the gait starts
         self.optional_subscriptions = [
-            n.create_subscription(Float64MultiArray, topics.GAIT_ESTIMATE, lambda m: (
-                self.estimates.append((int(m.data[5]) * 1_000_000_000 + int(m.data[6]),
-                                       m.data[1], m.data[3], m.data[2]))), 100),
-            n.create_subscription(Float64MultiArray, topics.WEARER_TRUTH, lambda m: (
-                self.truth.__setitem__(int(m.data[0]) * 1_000_000_000 + int(m.data[1]),
-                                       (m.data[2], m.data[3], m.data[4]))), 100),
+            n.create_subscription(Float64MultiArray, topics.GAIT_ESTIMATE, on_estimate, 100,
+                                  raw=True),
+            n.create_subscription(Float64MultiArray, topics.WEARER_TRUTH, on_truth, 100,
+                                  raw=True),
         ]
+
+    @property
+    def cadence_change_t_s(self) -> float | None:
+        """The wearer's time (s) of the schedule's first change of cadence, if any (set
+        before the gait starts)."""
+        return self.phase.cadence_change_t_s
+
+    @cadence_change_t_s.setter
+    def cadence_change_t_s(self, value: float | None) -> None:
+        self.phase.cadence_change_t_s = value
 
     @property
     def n_reference(self) -> int:
@@ -156,6 +178,7 @@ class SummaryRecorder:
         return out
 
     def phase_errors(self) -> dict:
-        """:func:`orthosis_ros.control.run_summary.phase_errors` of what came so far, with
-        the schedule's change of cadence at :attr:`cadence_change_t_s`."""
-        return phase_errors(self.estimates, self.truth, self.cadence_change_t_s)
+        """The phase figures (:func:`orthosis_ros.control.run_summary.phase_errors`' keys) of
+        what came so far, with the schedule's change of cadence at
+        :attr:`cadence_change_t_s`."""
+        return self.phase.result()
