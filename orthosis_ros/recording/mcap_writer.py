@@ -12,7 +12,7 @@ from typing import Any
 import zlib
 
 from ..ros.cdr import _split_type, message_definition, serialize_cdr, type_hash, type_name_of
-from .mcap_format import (DEFAULT_QOS, MCAP_MAGIC, METADATA_VERSION, ROS_DISTRO, _INDEX_ENTRY, _MSG_HEAD, _MSG_HEAD_DTYPE, _OP_CHANNEL, _OP_CHUNK, _OP_DATA_END, _OP_FOOTER, _OP_HEADER, _OP_MESSAGE, _OP_SCHEMA, _Topic, _U16, _U32L, _U64, _prefixed, _qos_dict, _record, _string_map, _yaml_dump)
+from .mcap_format import (DEFAULT_QOS, MCAP_MAGIC, METADATA_VERSION, ROS_DISTRO, _INDEX_ENTRY, _MSG_HEAD, _MSG_HEAD_DTYPE, _OP_CHANNEL, _OP_CHUNK, _OP_DATA_END, _OP_FOOTER, _OP_HEADER, _OP_MESSAGE, _OP_SCHEMA, _REC, _Topic, _U16, _U32L, _U64, _prefixed, _qos_dict, _record, _string_map, _yaml_dump)
 
 __all__ = ["BagWriter", "DEFAULT_QOS"]
 
@@ -43,6 +43,7 @@ class _McapWriter:
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
         self._chunks = 0
+        self._zstd = None  # zstandard.ZstdCompressor, made at the first chunk
 
     def _write(self, data: bytes) -> None:
         self._stream.write(data)
@@ -163,13 +164,20 @@ class _McapWriter:
         if self._chunk_messages == 0:
             return
         self._chunks += 1
-        raw = bytes(self._chunk)
-        compressed = zstandard.compress(raw)
+        # the open chunk compressed and checked in place, one compression context for the
+        # file's life, the record written as head and body: the same bytes without the ~1 MB
+        # copies and the context (several MB) that a 500 Hz bringup allocated and freed every
+        # second, which glibc kept as free heap (issue 15 item 11)
+        raw = self._chunk
+        if self._zstd is None:
+            self._zstd = zstandard.ZstdCompressor()
+        compressed = self._zstd.compress(raw)
         chunk_offset = self._pos
-        record = _record(_OP_CHUNK, struct.pack("<QQQI", self._chunk_start, self._chunk_end,
-                                                len(raw), zlib.crc32(raw))
-                         + _prefixed("zstd") + _U64.pack(len(compressed)) + compressed)
-        self._write(record)
+        head = (struct.pack("<QQQI", self._chunk_start, self._chunk_end, len(raw),
+                            zlib.crc32(raw)) + _prefixed("zstd") + _U64.pack(len(compressed)))
+        self._write(_REC.pack(_OP_CHUNK, len(head) + len(compressed)) + head)
+        self._write(compressed)
+        record_length = 9 + len(head) + len(compressed)
         index_start = self._pos
         offsets, indexes = [], []
         at = index_start
@@ -182,7 +190,7 @@ class _McapWriter:
         self._write(index_bytes)
         offsets_bytes = b"".join(offsets)
         self._chunk_indexes.append(_record(8, struct.pack(
-            "<QQQQ", self._chunk_start, self._chunk_end, chunk_offset, len(record))
+            "<QQQQ", self._chunk_start, self._chunk_end, chunk_offset, record_length)
             + _U32L.pack(len(offsets_bytes)) + offsets_bytes + _U64.pack(len(index_bytes))
             + _prefixed("zstd") + _U64.pack(len(compressed)) + _U64.pack(len(raw))))
         self._chunk = bytearray()
