@@ -39,13 +39,21 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "test"))
 import live_takeup as lt  # noqa: E402
 
+#: the take-up worker's kind for the node processes a run starts (orthosis_ros.ros.takeup)
+WORKER_ENV = "ORTHOSIS_TAKEUP_WORKER"
 
-def _one(tmp: Path, rate: float, mode: str, designs, optimize=None, cycles: int = 2):
+
+def _one(tmp: Path, rate: float, mode: str, designs, optimize=None, cycles: int = 2,
+         worker: str | None = None):
     from orthosis_ros.ros.domain_leases import lease_domain
 
     domain, lock = lease_domain()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if worker is None:
+        os.environ.pop(WORKER_ENV, None)
+    else:
+        os.environ[WORKER_ENV] = worker
     try:
         load0 = os.getloadavg()[0]
         r = lt.run(tmp, rate, mode, cycles=cycles, designs=designs, optimize=optimize,
@@ -53,6 +61,7 @@ def _one(tmp: Path, rate: float, mode: str, designs, optimize=None, cycles: int 
         a = lt.analyse(r)
         return r, a, load0, os.getloadavg()[0]
     finally:
+        os.environ.pop(WORKER_ENV, None)
         lock.close()
 
 
@@ -63,10 +72,48 @@ def _events(r) -> str:
     return "?"
 
 
+def _took_up(r) -> list[str]:
+    """The nodes' "took up mechanism" log lines (build, hand-off and finish times)."""
+    return [line.split("took up mechanism from", 1)[1].strip()
+            for line in (r.stderr + r.stdout).splitlines() if "took up mechanism from" in line]
+
+
+def handoff_figures(rates) -> list[str]:
+    """The node-side cost of receiving a process worker's build: the pickled pinion columns'
+    size and the largest ``pickle.loads`` of 50 (one C call holding the interpreter), per
+    rate, against the period."""
+    import pickle
+    import time
+
+    from orthosis_ros.core import fourbar as fb
+    from orthosis_ros.core.reference import reference_table
+    from orthosis_ros.core.body import load_body
+    from orthosis_ros.core.gait import load_gait
+    from orthosis_ros.ros.takeup import build_pinion_columns, knee_inputs
+
+    body = load_body(REPO / "config/body.yaml")
+    gait = load_gait(REPO / "config/gait_reduced.yaml")
+    mech = fb.load_mechanism(REPO / "config/mechanism_paper.yaml")
+    out = []
+    for rate in rates:
+        inputs = knee_inputs(reference_table(body, gait, mech, rate))
+        blob = pickle.dumps(build_pinion_columns(inputs, mech))
+        worst = 0.0
+        for _ in range(50):
+            t0 = time.perf_counter()
+            pickle.loads(blob)
+            worst = max(worst, time.perf_counter() - t0)
+        out.append(f"{rate:g} Hz: result {len(blob) / 1e3:.0f} kB, largest pickle.loads "
+                   f"{worst * 1e6:.0f} us = {worst * rate:.3f} periods")
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 500.0])
+    ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 500.0, 1000.0])
     ap.add_argument("--modes", nargs="+", default=["multi", "loop"])
+    ap.add_argument("--workers", nargs="+", default=["thread", "process"],
+                    help="take-up workers to compare (before: thread, after: process)")
     ap.add_argument("--optimize", action="store_true")
     args = ap.parse_args()
     _, published = lt.design_mappings()
@@ -74,53 +121,53 @@ def main() -> None:
     rows = []
     for rate in args.rates:
         period = 1.0 / rate
-        cases = [(mode, "topic") for mode in args.modes]
-        if args.optimize:
-            cases.append(("multi", "optimize"))
-        for mode, publisher in cases:
+        for mode in args.modes:
             tmp = Path(tempfile.mkdtemp(prefix="bench_takeup_"))
-            cycles = 8 if publisher == "optimize" else 2
-            ref, ra, l0, l1 = _one(tmp / "ref", rate, mode, [], cycles=cycles)
-            floor = float(np.nanmedian(ra.answer_s))
-            ref_max = float(np.nanmax(ra.answer_s[int(rate):]))
-            if publisher == "optimize":
-                r, a, m0, m1 = _one(tmp / "run", rate, mode, None, cycles=cycles, optimize=[
-                    "--population", "20", "--generations", "10", "--workers", "1"])
-            else:
-                r, a, m0, m1 = _one(tmp / "run", rate, mode, designs)
-            inside = a.answer_s[a.in_takeup]
-            outside = a.answer_s[~a.in_takeup][int(rate):]
-            worst_in = float(np.nanmax(inside)) if inside.size else float("nan")
-            worst_out = float(np.nanmax(outside)) if outside.size else float("nan")
-            rows.append(dict(
-                rate=rate, mode=mode, publisher=publisher, load=(l0, l1, m0, m1),
-                ref_median_ms=1e3 * floor, ref_max_ms=1e3 * ref_max,
-                ref_events=_events(ref), ref_gap_ms=1e3 * ra.max_reference_gap_s,
-                worst_in_ms=1e3 * worst_in, worst_out_ms=1e3 * worst_out,
-                stall_periods=(worst_in - floor) / period,
-                ticks=f"{a.ticks - a.missing_joint_states}/{a.ticks}",
-                unmatched=a.unmatched, events=_events(r), gap_ms=1e3 * a.max_reference_gap_s,
-                taken=sorted(set(np.unique(a.design_index).tolist()) - {-1}),
-                latency_ms=[None if x is None else round(1e3 * x, 1)
-                            for x in a.takeup_latency_s]))
-            x = rows[-1]
-            print(f"{rate:g} Hz {mode:5s} {publisher:8s} load {l0:.1f}->{m1:.1f}: reference run "
-                  f"answer median {x['ref_median_ms']:.2f} ms, max {x['ref_max_ms']:.1f} ms, "
-                  f"events {x['ref_events']}; take-up run: worst answer in a take-up window "
-                  f"{x['worst_in_ms']:.1f} ms, outside {x['worst_out_ms']:.1f} ms; stall "
-                  f"{x['stall_periods']:.2f} periods of {1e3 * period:g} ms; ticks answered "
-                  f"{x['ticks']}, unmatched torques {x['unmatched']}, designs on {x['taken']}, "
-                  f"publish->first tick {x['latency_ms']} ms, events {x['events']}, largest "
-                  f"reference gap {x['gap_ms']:.1f} ms (reference run {x['ref_gap_ms']:.1f})",
-                  flush=True)
-    print("\n| rate | mode | publisher | load | ref. median / max answer | worst answer in "
-          "take-up / outside | stall (periods) | ticks answered | safety events |")
+            source = "command" if mode == "multi" else "stamp"
+            cases = [("reference", None, [])] + [(w, w, designs) for w in args.workers]
+            if args.optimize and mode == "multi":
+                cases += [(f"{w}+GA", w, None) for w in args.workers]
+            ref_gap = float("nan")
+            for label, worker, pub in cases:
+                optimize = None
+                if pub is None:
+                    optimize = ["--population", "20", "--generations", "10", "--workers", "1"]
+                r, a, l0, l1 = _one(tmp / label, rate, mode, pub, optimize=optimize,
+                                    worker=worker)
+                skip = int(rate)  # the first second: start-up
+                inside, outside = lt.largest_gaps(a, source, skip)
+                if label == "reference":
+                    ref_gap = outside
+                taken = sorted(set(np.unique(a.design_index).tolist()) - {-1})
+                x = dict(rate=rate, mode=mode, case=label, load=(l0, l1), inside=inside,
+                         outside=outside, ref=ref_gap, events=_events(r), status=r.status,
+                         ticks=f"{a.ticks - a.missing_joint_states}/{a.ticks}",
+                         unmatched=a.unmatched, taken=taken,
+                         stale=any("stale" in s for s in a.safety_states),
+                         latency_ms=[None if v is None else round(1e3 * v) for v in
+                                     a.takeup_latency_s])
+                rows.append(x)
+                print(f"{rate:g} Hz {mode:5s} {label:9s} load {l0:.1f}->{l1:.1f}: largest "
+                      f"{source} gap in take-up windows {1e3 * inside:.1f} ms = "
+                      f"{inside / period:.1f} periods, outside {1e3 * outside:.1f} ms = "
+                      f"{outside / period:.1f} periods; reference run {1e3 * ref_gap:.1f} ms "
+                      f"= {ref_gap / period:.1f} periods; in/reference {inside / ref_gap:.2f}; "
+                      f"ticks answered {x['ticks']}, unmatched {a.unmatched}, designs on "
+                      f"{taken}, publish->first tick {x['latency_ms']} ms, events "
+                      f"{x['events']}, exit {r.status}", flush=True)
+                for line in _took_up(r):
+                    print(f"    took up {line}")
+    print("\nHand-off of a process worker's build (this process, no load of its own):")
+    for line in handoff_figures(args.rates):
+        print("  " + line)
+    print("\n| rate | mode | worker | load | largest gap in take-up (periods) | outside, same "
+          "run | reference run | in take-up / reference | safety events |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for x in rows:
-        print(f"| {x['rate']:g} Hz | {x['mode']} | {x['publisher']} | "
-              f"{x['load'][0]:.1f}-{x['load'][3]:.1f} | {x['ref_median_ms']:.2f} / "
-              f"{x['ref_max_ms']:.1f} ms | {x['worst_in_ms']:.1f} / {x['worst_out_ms']:.1f} ms | "
-              f"{x['stall_periods']:.2f} | {x['ticks']} | {x['events']} |")
+        p = 1.0 / x["rate"]
+        print(f"| {x['rate']:g} Hz | {x['mode']} | {x['case']} | {x['load'][0]:.1f}-"
+              f"{x['load'][1]:.1f} | {x['inside'] / p:.1f} | {x['outside'] / p:.1f} | "
+              f"{x['ref'] / p:.1f} | {x['inside'] / x['ref']:.2f} | {x['events']} |")
 
 
 if __name__ == "__main__":

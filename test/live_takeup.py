@@ -29,7 +29,8 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
-__all__ = ["REPO", "Run", "design_mappings", "run", "analyse", "pinion_at", "worn_body"]
+__all__ = ["REPO", "Run", "design_mappings", "run", "analyse", "largest_gaps", "pinion_at",
+           "worn_body"]
 
 
 def design_mappings() -> tuple[dict, list[tuple[str, dict, bool]]]:
@@ -193,6 +194,7 @@ class Analysis:
     safety_states: list
     publish_ns: list
     max_reference_gap_s: float
+    command_ns: np.ndarray          # per tick: the recorder's receipt of its motor/command, -1
 
 
 def analyse(r: Run, window_s: float = 1.0, rtol: float = 1e-9) -> Analysis:
@@ -207,11 +209,13 @@ def analyse(r: Run, window_s: float = 1.0, rtol: float = 1e-9) -> Analysis:
         return st.sec * 1_000_000_000 + st.nanosec
 
     ref, cmd, js, states, design_log = {}, {}, {}, [], []
+    cmd_log = {}
     for topic, _type, log_ns, msg in read_bag(r.bag):
         if topic == "/" + topics.GAIT_REFERENCE:
             ref[ns(msg.header.stamp)] = duration_s(msg.points[0].time_from_start)
         elif topic == "/" + topics.MOTOR_COMMAND:
             cmd[ns(msg.header.stamp)] = np.array(msg.effort, dtype=float)
+            cmd_log[ns(msg.header.stamp)] = log_ns
         elif topic == "/" + topics.JOINT_STATES:
             js[ns(msg.header.stamp)] = log_ns
         elif topic == "/" + topics.SAFETY_STATE:
@@ -272,5 +276,25 @@ def analyse(r: Run, window_s: float = 1.0, rtol: float = 1e-9) -> Analysis:
             end = p_ns + window_s * 1e9
         in_w |= (stamps >= p_ns) & (stamps <= end)
     gaps = np.diff(stamps) * 1e-9
+    command_ns = np.array([cmd_log.get(int(s), -1) for s in stamps], dtype=np.int64)
     return Analysis(stamps.size, stamps, idx, unmatched, missing_cmd, missing_js, answer, in_w,
-                    lat, states, publish_ns, float(gaps.max()) if gaps.size else float("nan"))
+                    lat, states, publish_ns, float(gaps.max()) if gaps.size else float("nan"),
+                    command_ns)
+
+
+def largest_gaps(a: Analysis, source: str, skip: int = 0) -> tuple[float, float]:
+    """The largest gap [s] between two consecutive control ticks, inside the take-up windows
+    and outside them (the first ``skip`` ticks left out), a gap counted where its later tick
+    is. ``source``: ``"stamp"``, the ticks' own stamps (the loop's tick clock in loop mode,
+    the gait-phase node's in multi), or ``"command"``, when the bringup's recorder received
+    each tick's ``motor/command`` (the dynamics node's output, in multi mode)."""
+    t = a.stamps_ns if source == "stamp" else a.command_ns
+    keep = t >= 0
+    keep[:skip] = False
+    t, w = t[keep], a.in_takeup[keep]
+    order = np.argsort(t, kind="stable")
+    t, w = t[order], w[order]
+    g = np.diff(t) * 1e-9
+    inside, outside = g[w[1:]], g[~w[1:]]
+    return (float(inside.max()) if inside.size else float("nan"),
+            float(outside.max()) if outside.size else float("nan"))
