@@ -1,15 +1,23 @@
 """Live take-up of a published design off the control path (issue 12 item 6).
 
-The build of a design's tables (0.3 s at 1 kHz) runs on ros/takeup.py's worker; the proof
-here is by construction, not by timing: the build is held on an event while the test keeps
-ticking, so every tick in that window is answered, with the old design, before the build
-ends; the swap then happens at a tick boundary, on the control thread, with the new design's
-numbers (the core's fb.analyze as reference) at 100, 500 and 1000 Hz.
+The build of a design's tables runs in ros/takeup.py's worker process (the nodes) or on its
+take-up thread (a closure build); the proof here is by construction, not by timing: the
+take-up is held (a file the worker waits on, or an event on the node's finish) while the test
+keeps ticking, so every tick in that window is answered, with the old design, before the
+take-up ends; the swap then happens at a tick boundary, on the control thread, with the new
+design's numbers (the core's fb.analyze as reference) at 100, 500 and 1000 Hz. From outside
+the node (``/proc``, signals): the worker process has no rclpy in it, runs time-shared below
+the node, and is gone after ``destroy_node``, SIGTERM or SIGKILL of the node's process.
 """
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +28,44 @@ from numpy.testing import assert_allclose
 from orthosis_ros.ros.takeup import DesignTakeUp
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import takeup_builds  # noqa: E402  (module-level builds a worker process imports by name)
+
+
+def _wait(cond, timeout_s: float = 30.0, step_s: float = 0.01) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(step_s)
+    return cond()
+
+
+def _proc_state(pid: int) -> str | None:
+    """The state letter in ``/proc/<pid>/stat`` (``Z``: exited, not reaped), None if gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return text.rsplit(")", 1)[1].split()[0]
+
+
+def _ended(pid: int) -> bool:
+    return _proc_state(pid) in (None, "Z")
+
+
+def _nice_of(pid: int) -> int:
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out += [int(x) for x in (task / "children").read_text().split()]
+        except (FileNotFoundError, ProcessLookupError):
+            pass
+    return out
 
 
 def test_worker_builds_the_latest_and_refuses_with_a_reason() -> None:
@@ -164,16 +210,27 @@ def test_dynamics_node_keeps_ticking_while_the_design_builds(rclpy_context,
             i = OUTPUT_LABELS.index("pinion_right_nm")
             return np.array(out[i:i + 2])
 
+        assert node.takeup.worker == "process"
         hold = threading.Event()
-        build = node.takeup._build
+        finish = node.takeup._finish
         built_on = []
 
-        def held(design):
+        def held(design, columns):   # after the worker process built the columns
             built_on.append(threading.current_thread())
             hold.wait(30)
-            return build(design)
+            return finish(design, columns)
 
-        node.takeup._build = held
+        node.takeup._finish = held
+        results = []
+        poll = node.takeup.poll
+
+        def polled():
+            r = poll()
+            if r is not None:
+                results.append(r)
+            return r
+
+        node.takeup.poll = polled
         node._on_design_yaml(String(data=yaml.safe_dump(mapping)))
         # the build is held: the control path answers every tick with the old design
         during = [tick() for _ in range(50)]
@@ -188,6 +245,9 @@ def test_dynamics_node_keeps_ticking_while_the_design_builds(rclpy_context,
             threading.Event().wait(0.002)
         assert_allclose(got, pinion(new), rtol=1e-9)  # swapped at a tick, whole
         assert built_on and built_on[0] is not threading.main_thread()
+        # built in the worker process, not in this one
+        assert results[0].build_thread == f"process {node.takeup.worker_info()['pid']}"
+        assert node.takeup.worker_info()["pid"] != os.getpid()
         assert node.takeup.swapped == 1
         assert node.ctl.mechanism is not old and node.ctl.table.valid.all()
         # a design that does not assemble is refused on the worker; the new one stays
@@ -200,5 +260,153 @@ def test_dynamics_node_keeps_ticking_while_the_design_builds(rclpy_context,
         for _ in range(5):
             assert_allclose(tick(), pinion(new), rtol=1e-9)
         assert node.takeup.swapped == 1
+        assert results[-1].error == "the four-bar does not assemble over the whole gait cycle"
     finally:
         node.destroy_node()
+
+
+def test_process_worker_builds_the_latest_and_refuses_with_a_reason(tmp_path: Path) -> None:
+    """As the thread case above, in a worker process: held by a file it waits on."""
+    hold = tmp_path / "hold"
+    hold.touch()
+    t = DesignTakeUp(takeup_builds.held_upper, "unit", inputs=str(hold))
+    try:
+        assert t.worker == "process"
+        t.submit("a")           # returns while the build is held in the worker
+        t.submit("b")
+        t.submit("c")           # supersedes b, which never builds
+        assert t.poll() is None and t.busy
+        hold.unlink()
+        assert _wait(lambda: not t.busy)
+        assert (tmp_path / "hold.log").read_text().split() == ["a", "c"]
+        r = t.poll()
+        upper, pid = r.built
+        assert upper == "C" and t.poll() is None
+        assert pid != os.getpid() and r.build_thread == f"process {pid}"
+        assert t.worker_info()["pid"] == pid and t.worker_info()["ppid"] == os.getpid()
+        t.submit("bad")
+        assert _wait(lambda: not t.busy)
+        r = t.poll()
+        assert r.built is None and r.error == "does not assemble"
+        assert t.swapped == 1
+    finally:
+        t.shutdown()
+    assert _ended(pid)
+
+
+def test_a_quick_process_build_does_not_hang_the_caller() -> None:
+    """The done-callback deadlock (the thread case above) with builds in a worker process."""
+    t = DesignTakeUp(takeup_builds.quick, "quick", inputs=None)
+    results = []
+
+    def caller():
+        for i in range(60):
+            t.submit(i, str(i))
+            if i % 2:
+                t.submit(i + 10_000, str(i))
+            while t.busy:
+                threading.Event().wait(0)
+            results.append(t.poll())
+
+    worker = threading.Thread(target=caller, daemon=True)
+    try:
+        worker.start()
+        worker.join(60)
+        assert not worker.is_alive(), f"submit hung after {len(results)} designs"
+        assert len(results) == 60 and all(r is not None for r in results)
+        for r in results:
+            assert (r.built is None) == (r.error is not None)
+            if r.error is not None:
+                assert r.error.endswith("refused")
+    finally:
+        t.shutdown()
+
+
+def test_a_closure_build_needs_the_thread_worker_and_a_bad_worker_is_named() -> None:
+    with pytest.raises(ValueError, match="needs inputs="):
+        DesignTakeUp(lambda d: d, "unit", worker="process")
+    with pytest.raises(ValueError, match=r"module-level function"):
+        DesignTakeUp(lambda inputs, d: d, "unit", inputs=None)
+    with pytest.raises(ValueError, match=r"'fiber' .*ORTHOSIS_TAKEUP_WORKER.* process, thread"):
+        DesignTakeUp(takeup_builds.quick, "unit", inputs=None, worker="fiber")
+
+
+def test_the_worker_process_leaves_the_realtime_class_and_runs_below_the_node() -> None:
+    """A lifecycle node configures under bringup's SCHED_FIFO: its worker must not build at
+    the control threads' real-time priority (read from outside, /proc and sched_getscheduler)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except PermissionError:
+        pytest.skip("SCHED_FIFO not permitted here")
+    try:
+        t = DesignTakeUp(takeup_builds.quick, "rt", inputs=None)
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    try:
+        pid = t.worker_info()["pid"]
+        assert os.sched_getscheduler(pid) == os.SCHED_OTHER
+        assert _nice_of(pid) >= _nice_of(os.getpid()) + 10
+    finally:
+        t.shutdown()
+
+
+def test_the_dynamics_nodes_worker_has_no_rclpy_and_ends_with_the_node(rclpy_context) -> None:
+    from rclpy.parameter import Parameter
+
+    from orthosis_ros.nodes.dynamics_node import DynamicsNode
+
+    node = DynamicsNode(parameter_overrides=[Parameter("rate_hz", value=100.0)])
+    try:
+        info = node.takeup.worker_info()
+        pid = info["pid"]
+        assert pid in _children(os.getpid())
+        # nothing of rclpy or of the node in the worker: its own report and its memory map
+        assert not info["rclpy"] and info["nodes"] == []
+        assert "rclpy" not in Path(f"/proc/{pid}/maps").read_text()
+        assert b"multiprocessing" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    finally:
+        node.destroy_node()
+    assert _ended(pid)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_no_worker_is_left_after_the_node_process_ends(leased_domain, sig) -> None:
+    """The dynamics node as its own process (``python -m``: a node module is its
+    ``__main__``): its worker process maps no rclpy, and is gone once the node's process has
+    ended, by SIGTERM (the node shuts its pool down) or SIGKILL (the worker sees
+    its parent go)."""
+    proc = subprocess.Popen([sys.executable, "-m", "orthosis_ros.nodes.dynamics_node",
+                             "--ros-args", "-p", "rate_hz:=100.0"], cwd=REPO,
+                            env=dict(os.environ, ORTHOSIS_EXECUTOR="single"),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    try:
+        def worker():
+            for c in _children(proc.pid):
+                try:
+                    if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes():
+                        return c
+                except FileNotFoundError:
+                    pass
+            return None
+
+        assert _wait(lambda: worker() is not None, 60.0, 0.05), "no worker process started"
+        child = worker()
+        helpers = _children(proc.pid)  # the worker and multiprocessing's resource tracker
+        # the node process runs a node module as __main__ (with rclpy); its worker, once it
+        # has loaded its build and inputs (numpy mapped), has neither
+        assert _wait(lambda: "numpy" in Path(f"/proc/{child}/maps").read_text(), 60.0, 0.05)
+        time.sleep(0.5)
+        assert "rclpy" in Path(f"/proc/{proc.pid}/maps").read_text()
+        assert "rclpy" not in Path(f"/proc/{child}/maps").read_text()
+        os.kill(proc.pid, sig)
+        out, _ = proc.communicate(timeout=30)
+        assert _wait(lambda: all(_ended(c) for c in helpers), 15.0), \
+            f"left: {[(c, _proc_state(c)) for c in helpers]}"
+        if sig == signal.SIGTERM:
+            assert proc.returncode == 0, out.decode(errors="replace")[-2000:]
+            assert b"Traceback" not in out, out.decode(errors="replace")[-2000:]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()

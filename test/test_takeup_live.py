@@ -11,7 +11,8 @@ design the run had taken up by then, equal to 1e-9 to the core's ``analyze_gait`
 design at the tick's phase, in publication order, each good design is taken up, the one that
 does not assemble (mounting 60 deg) never is and the design before it stays until the next;
 and the safety states stay OK (no stale_input, no trip) and the bringup reports 0 safety
-events. ``orthosis optimize --publish`` is the second foreign publisher: its GA runs on the
+events; every node's log says the design was built in its worker process. At 100, 500 and 1000
+Hz in both modes (the dynamics node's rate_hz allows 25-1000 Hz). ``orthosis optimize --publish`` is the second foreign publisher: its GA runs on the
 same machine while the gait runs, at normal priority, and its design is taken up the same way.
 
 Timing-sensitive on a shared 2-core machine: a run that trips also reports its largest gaps
@@ -39,6 +40,9 @@ def _check(r: lt.Run, a: lt.Analysis, expected_ticks: int, refused: tuple[int, .
     assert all(s.startswith("OK") or s == "STOP_ASSIST:awaiting_driver"
                for s in a.safety_states), where
     assert not any("stale" in s for s in a.safety_states), where
+    # every design was built off the control process: in each node's worker process
+    took = [line for line in (r.stderr + r.stdout).splitlines() if "took up mechanism" in line]
+    assert took and all(" on process " in line for line in took), (took, where)
     # every tick answered: no reference without its command and its measured state
     assert a.ticks == expected_ticks, where
     assert a.missing_commands == 0 and a.missing_joint_states == 0, where
@@ -65,14 +69,20 @@ def _check(r: lt.Run, a: lt.Analysis, expected_ticks: int, refused: tuple[int, .
         assert window.any() and np.all(a.design_index[window] == i - 1), where
 
 
-# multi-process at 500 Hz is on the edge of this 2-core machine: its five processes need about
-# 1.6-1.7 cores of real-time CPU (the nodes 1.2, bringup's recorders 0.45-0.5), and the kernel
-# stops every real-time thread of a CPU for up to 50 ms once they have used 95 % of it in a
-# second (benchmarks/stall_probe.py, README "Live take-up"). With the recorders' per-message
-# work cut (cdr_length, raw summary) it passed 3 of 3 runs here; the code before the cut, in the
-# same half hour, 1 of 3. Another real-time process on the machine (a second bringup) makes it
-# trip: re-run it alone before believing a failure
-@pytest.mark.parametrize("mode,rate_hz", [("multi", 100.0), ("loop", 100.0), ("loop", 500.0), ("multi", 500.0)])
+# multi-process at 500 Hz and above is on the edge of this 2-core machine: its five processes
+# need about 1.6-1.7 cores of real-time CPU at 500 Hz (the nodes 1.2, bringup's recorders
+# 0.45-0.5), and the kernel stops every real-time thread of a CPU for up to 50 ms once they have
+# used 95 % of it in a second (benchmarks/stall_probe.py, README "Live take-up"). The take-up's
+# build is not among that CPU: it runs in a time-shared worker process at nice +10
+# (ros/takeup.py). Another real-time process on the machine (a second bringup) makes the highest
+# rates trip with no design published at all: re-run alone before believing a failure
+RATES = [("multi", 100.0), ("multi", 500.0),
+         pytest.param("multi", 1000.0, marks=pytest.mark.flaky(reruns=2)),
+         ("loop", 100.0), ("loop", 500.0),
+         pytest.param("loop", 1000.0, marks=pytest.mark.flaky(reruns=2))]
+
+
+@pytest.mark.parametrize("mode,rate_hz", RATES)
 def test_a_foreign_publisher_swaps_designs_into_a_running_bringup(
         tmp_path: Path, leased_domain, mode: str, rate_hz: float) -> None:
     _, published = lt.design_mappings()

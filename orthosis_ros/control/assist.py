@@ -192,7 +192,16 @@ class AssistController:
         ratio, speed, valid = pinion_columns(mechanism, tb.q, tb.qd, tb.qdd, tb.knee_torque_nm)
         if require_assembly and not valid.all():
             raise ValueError("the four-bar does not assemble over the whole gait cycle")
-        table = dataclasses.replace(tb, dknee_dpinion=ratio, pinion_speed_rad_s=speed,
+        return self.prepared_for(mechanism, ratio, speed, valid)
+
+    def prepared_for(self, mechanism: fb.FourBarDesign, ratio: NDArray, speed: NDArray,
+                     valid: NDArray) -> tuple:
+        """What :meth:`apply_mechanism` swaps in for ``mechanism``, from its pinion columns at
+        this table's ticks: the four-bar ratio d knee / d pinion, the pinion speed [rad/s] and
+        the assembly, (n, 2) each (a take-up worker process's build,
+        :func:`orthosis_ros.ros.takeup.build_pinion_columns`). Reads, never writes, what
+        :meth:`tick` reads."""
+        table = dataclasses.replace(self.table, dknee_dpinion=ratio, pinion_speed_rad_s=speed,
                                     valid=valid)
         return mechanism, table, self._rows_of(table)
 

@@ -81,7 +81,7 @@ from ..ros.graph import add_connections_service
 from ..ros.msg_conv import DRIVER_STATE_NAMES, KNEE_NAMES, MOTOR_NAMES, PINION_NAMES
 from ..ros.params import ParamSpec, config_path, declare_all
 from ..ros.spin import run_node
-from ..ros.takeup import DesignTakeUp
+from ..ros.takeup import DesignTakeUp, build_pinion_columns, knee_inputs, with_pinion_columns
 from ..ros.topics import DESIGN_TOPIC, design_qos
 from ..sim.plant import KneePlant, MotorConfig, winding_step
 from ..sim.sensors import SensorFaults
@@ -289,8 +289,12 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
                                 sp, self.ring)
         self.ref_cdr = reference_cdr(clock, lp["run_token"])
         self.mechanism = mech
-        # a published design is built on a worker, swapped in between ticks (ros/takeup.py)
-        self.takeup = DesignTakeUp(self._prepare_design, "control_loop")
+        # a published design is built in a worker process (started here with the table's knee
+        # columns), finished on the take-up thread, swapped in between ticks (ros/takeup.py)
+        self.takeup = DesignTakeUp(
+            build_pinion_columns, "control_loop", inputs=knee_inputs(controller.table),
+            finish=lambda d, c: (controller.prepared_for(d, *c),
+                                 with_pinion_columns(drive.table, c), d))
         self._make_interface()
         n = 1 << 20  # per-tick timing kept for the stats file (wraps after ~9 min at 2 kHz)
         # lateness, tick to command, tick (s), deadline from the start (s), deadlines skipped

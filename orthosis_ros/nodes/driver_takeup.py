@@ -1,6 +1,6 @@
 """The simulated driver's take-up of a published design (:class:`DriverDesignTakeUp`, a part
 of :class:`orthosis_ros.nodes.sim_driver.SimDriver`): the transmission's table for a new
-four-bar built on a worker (:mod:`orthosis_ros.ros.takeup`) and swapped in at a reference
+four-bar built in a worker process (:mod:`orthosis_ros.ros.takeup`) and swapped in at a reference
 tick; a design that does not assemble over the whole cycle is refused by name.
 """
 
@@ -13,6 +13,7 @@ from std_msgs.msg import String
 
 from ..core import fourbar as fb
 from ..core.reference import pinion_columns
+from ..ros.takeup import with_pinion_columns
 from ..ros.topics import DESIGN_TOPIC
 
 __all__ = ["DriverDesignTakeUp"]
@@ -33,6 +34,12 @@ class DriverDesignTakeUp:
             raise ValueError("the four-bar does not assemble over the whole gait cycle")
         return table, design
 
+    def finish_design(self, design: fb.FourBarDesign, columns) -> tuple:
+        """On the take-up thread, after the worker process built ``design``'s pinion columns
+        (:func:`orthosis_ros.ros.takeup.build_pinion_columns`, which refuses a design that does
+        not assemble): the table and the design the swap assigns."""
+        return with_pinion_columns(self.table, columns), design
+
     def take_up(self, design: fb.FourBarDesign) -> None:
         """Switch the transmission to ``design`` now; ValueError (and no change) if it does
         not assemble over the whole gait cycle."""
@@ -47,8 +54,7 @@ class DriverDesignTakeUp:
             self.get_logger().error(f"{DESIGN_TOPIC} refused: {done.error}")
             return
         self.table, self.mechanism = done.built
-        self.get_logger().info(f"took up mechanism from {DESIGN_TOPIC} (built in "
-                               f"{done.build_s * 1e3:.0f} ms on {done.build_thread})")
+        self.get_logger().info(f"took up mechanism from {DESIGN_TOPIC} ({done.timing()})")
 
     def _on_design_yaml(self, msg: String) -> None:
         if self.plant is None:

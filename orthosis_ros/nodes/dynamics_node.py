@@ -48,7 +48,7 @@ from ..ros.params import ParamSpec, config_path, declare_all
 from ..ros.graph import add_connections_service
 from ..ros.node_help import exit_for_help
 from ..ros.spin import run_node
-from ..ros.takeup import DesignTakeUp
+from ..ros.takeup import DesignTakeUp, build_pinion_columns, knee_inputs
 
 OUTPUT_LABELS = ("t_cycle_s", "ff_right_nm", "ff_left_nm", "cmd_right_nm", "cmd_left_nm",
                  "pinion_right_nm", "pinion_left_nm", "knee_power_right_w", "knee_power_left_w",
@@ -96,9 +96,12 @@ class DynamicsNode(Node):
             self.est_rate_hz = 1.0 / gait.cycle_time_s  # until the first estimate
             self.create_subscription(Float64MultiArray, topics.GAIT_ESTIMATE,
                                      self._on_estimate, 10)
-        # a published design is built on a worker, swapped in at a tick (ros/takeup.py)
-        self.takeup = DesignTakeUp(
-            self._prepare_design, "dynamics")
+        # a published design is built in a worker process (started here, at configure, with
+        # the table's knee columns), finished on the take-up thread, swapped in at a tick
+        # (ros/takeup.py)
+        self.takeup = DesignTakeUp(build_pinion_columns, "dynamics",
+                                   inputs=knee_inputs(self.ctl.table),
+                                   finish=self._finish_design)
         # callbacks of this node never overlap, so this is between ticks too; it takes a
         # design up when no reference comes (one attribute read otherwise)
         self.create_timer(0.1, self._swap_design)
@@ -212,14 +215,14 @@ class DynamicsNode(Node):
         self.ctl.apply_mechanism(prepared)
         if phase_design is not None:
             self.phase_ctl.set_mechanism(phase_design)
-        self.get_logger().info(f"took up mechanism from {done.label} (built in "
-                               f"{done.build_s * 1e3:.0f} ms on {done.build_thread})")
+        self.get_logger().info(f"took up mechanism from {done.label} ({done.timing()})")
 
-    def _prepare_design(self, design: fb.FourBarDesign):
-        """On the take-up worker: the controller's tables for ``design`` (ValueError if it does
-        not assemble over the gait), and the design again when the phase-estimate controller
-        must take it up too (checked here; its swap is cheap)."""
-        prepared = self.ctl.prepare_mechanism(design, require_assembly=True)
+    def _finish_design(self, design: fb.FourBarDesign, columns):
+        """On the take-up thread, after the worker process built ``design``'s pinion columns
+        (refused there if it does not assemble over the gait): the controller's tables, and
+        the design again when the phase-estimate controller must take it up too (its swap is
+        cheap)."""
+        prepared = self.ctl.prepared_for(design, *columns)
         return prepared, (design if self.phase_ctl is not None else None)
 
     def _on_design_yaml(self, msg: String) -> None:

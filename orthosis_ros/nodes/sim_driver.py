@@ -86,7 +86,7 @@ from ..ros.heartbeat import parse_heartbeat
 from ..ros.msg_conv import (DRIVER_STATE_NAMES, DRIVER_STATUS_LABELS, MOTOR_NAMES,
                             joint_state_arrays)
 from ..ros import topics
-from ..ros.takeup import DesignTakeUp
+from ..ros.takeup import DesignTakeUp, build_pinion_columns, knee_inputs
 from ..ros.topics import DESIGN_TOPIC, design_qos, latched_qos
 from ..sim.plant import KneePlant, MotorConfig
 from ..sim.wearer import SensorConfig, Wearer, parse_cadence_schedule
@@ -274,7 +274,9 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
         self.js_writer = JointStateWriter(DRIVER_STATE_NAMES, frame_id=self.token)
         self.motor_writer = JointStateWriter(MOTOR_NAMES, ("effort",), frame_id=self.token)
         self.pending = None  # (phase time s, stamp, stamp ns, wall s) of a tick not yet stepped
-        self.takeup = DesignTakeUp(self.prepare_design, "sim_driver")
+        # built in a worker process from the table's knee columns (ros/takeup.py)
+        self.takeup = DesignTakeUp(build_pinion_columns, "sim_driver",
+                                   inputs=knee_inputs(self.table), finish=self.finish_design)
         # callbacks of this node never overlap, so this is between ticks too; it takes a
         # design up when no reference comes (one attribute read otherwise)
         self.subs_timer = self.create_timer(0.1, self._swap_design)

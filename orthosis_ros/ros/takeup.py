@@ -1,55 +1,148 @@
-"""Live take-up of a published design, off the control path: build on a worker, swap at a tick.
+"""Live take-up of a published design, off the control path: build in a worker process, swap at
+a tick.
 
-A node that receives a new four-bar design must rebuild its per-tick tables (the pinion
-columns of every tick of the cycle: 0.3 s at 1 kHz on this machine). Done in the subscription
-callback, that stalls the node's single executor for as long, and the downstream safety
-monitor trips on stale input. :class:`DesignTakeUp` moves the build to one worker thread:
+A node that receives a new four-bar design must rebuild its per-tick tables: the four-bar's
+ratio and pinion speed at every tick of the cycle (50-70 ms of numpy at 500 Hz-1 kHz on this
+machine), and the rows of plain floats the tick reads. Done in the subscription callback, that
+stalls the node's single executor for as long, and the downstream safety monitor trips on stale
+input. On a worker *thread* it still shares the node process's interpreter lock and, under
+``orthosis bringup``'s ``SCHED_FIFO``, the control threads' real-time priority and CPU.
+:class:`DesignTakeUp` therefore builds in a worker *process* by default:
 
-* :meth:`DesignTakeUp.submit` (from the subscription callback) hands the design to the worker
-  and returns at once; a newer design supersedes one still waiting (the latest wins);
-* the old design keeps running meanwhile;
-* :meth:`DesignTakeUp.poll`, called at the start of the control callback (a tick boundary),
-  returns the finished build, which the node then swaps in with plain assignments; a refused
-  design (the build raised ``ValueError``) comes back as its message, and nothing changes.
+* at construction (the node's configure) it starts one worker process
+  (:func:`start_worker_pool`: ``concurrent.futures.ProcessPoolExecutor`` over the ``spawn``
+  start method, never a fork of an rclpy process) and sends it, once, what every build of this
+  node reads (``inputs``: for the pinion columns, :func:`knee_inputs` of the node's table);
+  the worker leaves the real-time class, runs at nice +10 and imports only numpy and
+  ``orthosis_ros.core`` (:mod:`orthosis_ros.ros.takeup_worker`);
+* :meth:`DesignTakeUp.submit` (from the subscription callback) hands the design over and
+  returns at once; a newer design supersedes one still waiting (the latest wins);
+* the worker builds (``build(inputs, design)``, a module-level function:
+  :func:`build_pinion_columns`) and sends the result back as numpy arrays (272 kB at 1 kHz,
+  unpickled in tens of microseconds, ``benchmarks/bench_takeup.py``); a ``ValueError`` there
+  refuses the design with its message;
+* on the node's take-up thread, ``finish(design, built)`` makes what the swap assigns (the rows
+  of plain floats, in blocks, with the cyclic collector paused and the new rows frozen out of
+  its passes, see :class:`_GcPaused`);
+* the old design keeps running meanwhile; :meth:`DesignTakeUp.poll`, called at the start of
+  the control callback (a tick boundary), returns the finished build, which the node then swaps
+  in with plain assignments; a refused design comes back as its message, and nothing changes.
 
-The worker yields the interpreter to the control thread: during a build the switch interval
-is lowered to :data:`SWITCH_INTERVAL_S` (CPython hands the GIL to a waiting thread only after
-the holder has run that long; the default 5 ms is five periods at 1 kHz), and builds are
-expected to work in vectorised steps (numpy releases the GIL in its loops). ROS-free: the
-dynamics node and the simulated driver use it the same way.
+``worker="thread"`` (or ``$ORTHOSIS_TAKEUP_WORKER=thread``, the benchmark's "before") builds
+on the take-up thread instead, as before: the only choice for a build that cannot be pickled
+(a closure). ROS-free: the dynamics node, the simulated driver and the control loop use it the
+same way.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import gc
+import os
+import pickle
 import sys
 import threading
+import time
+import types
 from concurrent.futures import Future, ThreadPoolExecutor  # noqa: F401 (Future: typing)
+from concurrent.futures.process import BrokenProcessPool, ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Callable, Generic, Optional, TypeVar
 
-__all__ = ["SWITCH_INTERVAL_S", "TakeUpResult", "DesignTakeUp"]
+import numpy as np
+
+from ..core import fourbar as fb
+from ..core.reference import KNEE_INDEX
+from . import takeup_worker
+
+__all__ = ["SWITCH_INTERVAL_S", "WORKER_ENV", "WORKERS", "TakeUpResult", "DesignTakeUp",
+           "knee_inputs", "build_pinion_columns", "with_pinion_columns", "start_worker_pool",
+           "NOT_ASSEMBLED"]
 
 T = TypeVar("T")
 
-#: Interpreter switch interval while a build runs [s] (restored afterwards).
+#: Interpreter switch interval while the take-up thread works [s] (restored afterwards).
 SWITCH_INTERVAL_S = 1e-4
+#: environment variable choosing the worker of a :class:`DesignTakeUp` built with ``inputs``
+WORKER_ENV = "ORTHOSIS_TAKEUP_WORKER"
+#: worker kinds: a process (the default with ``inputs``) or the node process's own thread
+WORKERS = ("process", "thread")
+#: the refusal of a design that does not assemble at every tick
+NOT_ASSEMBLED = "the four-bar does not assemble over the whole gait cycle"
 _SWITCH_LOCK = threading.Lock()
 _SWITCH_USERS = [0, 0.005]
+_GC_LOCK = threading.Lock()
+_GC_USERS = [0, True]
+_SPAWN_LOCK = threading.Lock()
+_UNSET = object()
+
+
+def knee_inputs(table) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What a design's pinion columns depend on, from a :class:`~orthosis_ros.core.reference.
+    ReferenceTable`: the knees' reference angle [rad], rate [rad/s] and acceleration [rad/s^2]
+    and the required knee torque [N m], (n, 2) each, right and left."""
+    cols = list(KNEE_INDEX)
+    return (np.ascontiguousarray(table.q[:, cols]), np.ascontiguousarray(table.qd[:, cols]),
+            np.ascontiguousarray(table.qdd[:, cols]),
+            np.ascontiguousarray(table.knee_torque_nm))
+
+
+def build_pinion_columns(inputs, design: fb.FourBarDesign):
+    """The worker's build: ``design``'s four-bar ratio d knee / d pinion, pinion speed [rad/s]
+    and assembly, (n, 2) each, at the ticks of :func:`knee_inputs` (as
+    :func:`orthosis_ros.core.reference.pinion_columns` computes them).
+
+    Raises
+    ------
+    ValueError
+        :data:`NOT_ASSEMBLED`, if the four-bar does not assemble at every tick.
+    """
+    q, qd, qdd, tau = inputs
+    ratio, speed = np.empty_like(tau), np.empty_like(tau)
+    valid = np.empty(tau.shape, dtype=bool)
+    for i in range(tau.shape[1]):
+        m = fb.analyze(design, q[:, i], qd[:, i], qdd[:, i], tau[:, i])
+        ratio[:, i], speed[:, i], valid[:, i] = m.dknee_dpinion, m.pinion_speed_rad_s, m.valid
+    if not valid.all():
+        raise ValueError(NOT_ASSEMBLED)
+    return ratio, speed, valid
+
+
+def with_pinion_columns(table, columns):
+    """``table`` (a :class:`~orthosis_ros.core.reference.ReferenceTable`) with a design's
+    pinion columns (:func:`build_pinion_columns`' ratio, speed, assembly) in place of its own;
+    the rest is shared, not copied."""
+    ratio, speed, valid = columns
+    return dataclasses.replace(table, dknee_dpinion=ratio, pinion_speed_rad_s=speed,
+                               valid=valid)
 
 
 @dataclass(frozen=True)
 class TakeUpResult(Generic[T]):
-    """A finished build: ``built`` (to swap in) or ``error`` (refused), and its ``label``."""
+    """A finished build: ``built`` (to swap in) or ``error`` (refused), and its ``label``.
+
+    ``build_thread`` says where it was built (``process <pid>`` or the thread's name),
+    ``build_s`` the build's time there, ``handoff_s`` from the worker's end to the result in
+    the node [s] (0 on a thread), ``finish_s`` the node-side finish [s]."""
 
     label: str
     built: Optional[T] = None
     error: Optional[str] = None
     build_thread: str = ""
     build_s: float = 0.0
+    handoff_s: float = 0.0
+    finish_s: float = 0.0
+
+    def timing(self) -> str:
+        """One phrase for the node's log line: where and how long."""
+        text = f"built in {self.build_s * 1e3:.0f} ms on {self.build_thread}"
+        if self.build_thread.startswith("process"):
+            text += f", handed over in {self.handoff_s * 1e3:.1f} ms"
+        return text + f", finished in {self.finish_s * 1e3:.1f} ms"
 
 
 class _FastSwitch:
-    """Lower the interpreter switch interval while at least one build runs."""
+    """Lower the interpreter switch interval while at least one take-up thread works."""
 
     def __enter__(self) -> None:
         with _SWITCH_LOCK:
@@ -65,50 +158,170 @@ class _FastSwitch:
                 sys.setswitchinterval(_SWITCH_USERS[1])
 
 
+class _GcPaused:
+    """The cyclic collector off while a finish allocates the new rows, and those rows frozen
+    out of its later passes (``gc.freeze``), as the nodes freeze their start-up heap.
+
+    Building 8 000 rows of floats (1 kHz) allocates 8 000 tracked lists: with the collector
+    on, collections ran inside one block's ``tolist`` and held the interpreter for 2-8 ms
+    (measured here, load 5), and the next full collection would scan them all. With it off a
+    block is one C call of tens of microseconds. The cost: cyclic garbage alive at the freeze
+    (there is none on the nodes' paths) is kept; objects are still freed by reference counts.
+    """
+
+    def __enter__(self) -> None:
+        with _GC_LOCK:
+            if _GC_USERS[0] == 0:
+                _GC_USERS[1] = gc.isenabled()
+                gc.disable()
+            _GC_USERS[0] += 1
+
+    def __exit__(self, *exc: Any) -> None:
+        with _GC_LOCK:
+            _GC_USERS[0] -= 1
+            if _GC_USERS[0] == 0:
+                gc.freeze()
+                if _GC_USERS[1]:
+                    gc.enable()
+
+
+def start_worker_pool(name: str, build: Callable, inputs: Any) -> ProcessPoolExecutor:
+    """One worker process for ``build(inputs, design)``, started now (see the module).
+
+    The ``spawn`` start method starts a fresh interpreter, which by default imports the
+    parent's ``__main__`` again (a node module, and rclpy with it): while the process is
+    launched, ``sys.modules["__main__"]`` is a blank module, so nothing of the node is
+    imported there. ``build`` goes by name (``module:function``) and ``inputs`` as bytes, so
+    that the worker leaves the real-time class before it imports numpy.
+    """
+    import multiprocessing
+
+    ref = f"{build.__module__}:{build.__qualname__}"
+    if "." in build.__qualname__ or build.__module__ == "__main__":
+        raise ValueError(f"take-up build {ref} must be a module-level function (the worker "
+                         "process imports it by name); use worker='thread' for a closure")
+    blob = pickle.dumps(inputs, protocol=pickle.HIGHEST_PROTOCOL)
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=takeup_worker.start,
+                               initargs=(name, ref, blob, os.getpid()))
+    with _SPAWN_LOCK:
+        main = sys.modules["__main__"]
+        sys.modules["__main__"] = types.ModuleType("__main__")
+        try:
+            pool.submit(takeup_worker.describe)  # the process starts in this call
+        finally:
+            sys.modules["__main__"] = main
+    return pool
+
+
 class DesignTakeUp(Generic[T]):
-    """One worker thread that builds a node's tables for a new design (see the module).
+    """Builds a node's tables for a new design off the control path (see the module).
 
     Parameters
     ----------
     build : callable
-        ``build(design) -> T``: everything the swap needs, computed without touching what
-        the control path reads; raise ``ValueError`` to refuse the design.
+        With ``inputs``: ``build(inputs, design)``, a module-level function (the worker
+        process imports it by name), e.g. :func:`build_pinion_columns`. Without:
+        ``build(design) -> T`` on the take-up thread (``worker`` must be ``"thread"``).
+        Either computes without touching what the control path reads; ``ValueError`` refuses
+        the design.
     name : str
-        Worker thread name (``<name>-takeup``).
+        Take-up thread name (``<name>-takeup``) and the worker's.
+    inputs
+        What every build reads, sent to the worker process once, at construction.
+    finish : callable, optional
+        ``finish(design, built) -> T`` on the node's take-up thread, after the build: what the
+        swap assigns (may raise ``ValueError`` too). Default: ``built`` as it is.
+    worker : {"process", "thread"}, optional
+        Default: ``$ORTHOSIS_TAKEUP_WORKER``, else ``"process"`` with ``inputs`` and
+        ``"thread"`` without.
     """
 
-    def __init__(self, build: Callable[[Any], T], name: str = "design") -> None:
+    def __init__(self, build: Callable, name: str = "design", *, inputs: Any = _UNSET,
+                 finish: Optional[Callable[[Any, Any], T]] = None,
+                 worker: Optional[str] = None) -> None:
+        if worker is None:
+            worker = (os.environ.get(WORKER_ENV) or "process") if inputs is not _UNSET \
+                else "thread"
+        if worker not in WORKERS:
+            raise ValueError(f"take-up worker {worker!r} (${WORKER_ENV}) unknown; allowed: "
+                             f"{', '.join(WORKERS)}")
+        if worker == "process" and inputs is _UNSET:
+            raise ValueError("a process take-up worker needs inputs= (sent to it once) and a "
+                             "module-level build(inputs, design)")
+        self.name = name
+        self.worker = worker
         self._build = build
+        self._inputs = inputs
+        self._finish = finish
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"{name}-takeup")
         self._lock = threading.Lock()
         self._running: Optional[Future] = None
         self._waiting: Optional[tuple[Any, str]] = None
         self._done: Optional[TakeUpResult[T]] = None
+        self._closed = False
         self.submitted = 0
         self.swapped = 0
+        self.restarts = 0
+        self._procs: Optional[ProcessPoolExecutor] = None
+        if worker == "process":
+            self._procs = start_worker_pool(name, build, inputs)
+
+    # the worker ------------------------------------------------------------------------------
+    def worker_info(self, timeout_s: float = 60.0) -> Optional[dict]:
+        """The worker process's :func:`~orthosis_ros.ros.takeup_worker.describe` (waits for
+        its start), None with a thread worker."""
+        if self._procs is None:
+            return None
+        return self._procs.submit(takeup_worker.describe).result(timeout_s)
+
+    def _in_process(self, design: Any) -> tuple[Any, float, float, str]:
+        procs = self._procs
+        try:
+            built, t0, t1, pid = procs.submit(takeup_worker.build, design).result()
+        except BrokenProcessPool as exc:
+            # the worker died (killed, out of memory): this design is refused, the next one
+            # gets a new worker; the control path never waited for either
+            self.restarts += 1
+            if not self._closed:
+                self._procs = start_worker_pool(self.name, self._build, self._inputs)
+            procs.shutdown(wait=False, cancel_futures=True)
+            raise ValueError(f"the take-up worker process ended ({exc}); a new one was "
+                             "started") from None
+        return built, t1 - t0, time.monotonic() - t1, f"process {pid}"
 
     def _work(self, design: Any, label: str) -> TakeUpResult[T]:
-        import time
-
-        t0 = time.perf_counter()
         thread = threading.current_thread().name
-        with _FastSwitch():
-            try:
-                built = self._build(design)
-            except ValueError as exc:
-                return TakeUpResult(label, error=str(exc), build_thread=thread,
-                                    build_s=time.perf_counter() - t0)
-        return TakeUpResult(label, built=built, build_thread=thread,
-                            build_s=time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        build_s = handoff_s = 0.0
+        try:
+            if self._procs is not None:   # waits without the interpreter lock
+                built, build_s, handoff_s, thread = self._in_process(design)
+            else:
+                with _FastSwitch():
+                    built = (self._build(design) if self._inputs is _UNSET
+                             else self._build(self._inputs, design))
+                build_s = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            if self._finish is not None:
+                with _FastSwitch(), _GcPaused():
+                    built = self._finish(design, built)
+            finish_s = time.perf_counter() - t1
+        except ValueError as exc:
+            return TakeUpResult(label, error=str(exc), build_thread=thread,
+                                build_s=build_s or time.perf_counter() - t0,
+                                handoff_s=handoff_s)
+        return TakeUpResult(label, built=built, build_thread=thread, build_s=build_s,
+                            handoff_s=handoff_s, finish_s=finish_s)
 
     def _run(self, design: Any, label: str) -> None:
-        """On the worker: build, publish the result, start the design that waited (if any).
+        """On the take-up thread: build, publish the result, start the design that waited.
 
-        The chaining is done here, on the worker, and never in a future's done-callback:
-        ``Future.add_done_callback`` runs the callback at once in the *caller's* thread when
-        the build has already finished, and :meth:`submit` holds the (non-reentrant) lock
-        then. A build that was quicker than ``add_done_callback`` (a design refused at once,
-        a small table) deadlocked the node's executor that way.
+        The chaining is done here, on the take-up thread, and never in a future's
+        done-callback: ``Future.add_done_callback`` runs the callback at once in the
+        *caller's* thread when the build has already finished, and :meth:`submit` holds the
+        (non-reentrant) lock then. A build that was quicker than ``add_done_callback`` (a
+        design refused at once, a small table) deadlocked the node's executor that way.
         """
         try:
             result = self._work(design, label)
@@ -118,7 +331,7 @@ class DesignTakeUp(Generic[T]):
         with self._lock:
             self._done = result
             self._running = None
-            if self._waiting is not None:
+            if self._waiting is not None and not self._closed:
                 design, label = self._waiting
                 self._waiting = None
                 self._running = self._pool.submit(self._run, design, label)
@@ -126,6 +339,8 @@ class DesignTakeUp(Generic[T]):
     def submit(self, design: Any, label: str = "design") -> None:
         """Hand ``design`` to the worker; returns at once (call from any callback)."""
         with self._lock:
+            if self._closed:
+                return
             self.submitted += 1
             if self._running is None:
                 self._running = self._pool.submit(self._run, design, label)
@@ -149,5 +364,11 @@ class DesignTakeUp(Generic[T]):
             return self._running is not None or self._waiting is not None
 
     def shutdown(self) -> None:
-        """Stop the worker (waits for a running build)."""
+        """Stop the take-up thread and the worker process (waits for a running build; a
+        waiting design is dropped). Safe to call more than once."""
+        with self._lock:
+            self._closed = True
+            self._waiting = None
         self._pool.shutdown(wait=True, cancel_futures=True)
+        if self._procs is not None:
+            self._procs.shutdown(wait=True, cancel_futures=True)

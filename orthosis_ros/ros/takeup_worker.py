@@ -1,0 +1,97 @@
+"""The take-up worker process's side of :mod:`orthosis_ros.ros.takeup` (stdlib imports only).
+
+A node's :class:`~orthosis_ros.ros.takeup.DesignTakeUp` starts one worker process (the
+``spawn`` start method: a fresh interpreter, never a fork of an rclpy process) whose
+initializer is :func:`start`. What the worker must not inherit is dropped before anything heavy
+is imported: the real-time scheduling class of a node process under ``SCHED_FIFO``
+(``orthosis bringup --rt-priority``; a build is not real-time work, and at the control
+threads' priority its 50-300 ms of CPU would queue them on a 2-core machine) and SIGINT (Ctrl-C
+reaches the node's whole process group; the node stops its worker). Then the build function is
+imported by name and the node's inputs (pickled by the node) are loaded: numpy and
+``orthosis_ros.core``, never rclpy (the node's ``__main__`` is hidden from the spawn, see
+:func:`orthosis_ros.ros.takeup.start_worker_pool`).
+
+A node process that dies without shutting its pool down (SIGKILL) takes its worker with it:
+a daemon thread waits on the parent's sentinel (and checks the parent pid once a second) and
+ends the process.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import pickle
+import signal
+import sys
+import threading
+import time
+
+__all__ = ["WORKER_NICE", "start", "build", "describe"]
+
+#: niceness the worker adds to the node's (time-shared, below every control process)
+WORKER_NICE = 10
+
+_STATE: dict = {}
+
+
+def _leave_realtime() -> str:
+    """Time-shared scheduling and :data:`WORKER_NICE`; returns what was done, one line."""
+    done = []
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            done.append("SCHED_OTHER")
+    except OSError as exc:  # pragma: no cover - leaving a real-time class needs no privilege
+        done.append(f"scheduling unchanged ({exc})")
+    try:
+        os.nice(WORKER_NICE)
+        done.append(f"nice +{WORKER_NICE}")
+    except OSError as exc:  # pragma: no cover
+        done.append(f"nice unchanged ({exc})")
+    return ", ".join(done)
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    import multiprocessing
+    from multiprocessing.connection import wait
+
+    parent = multiprocessing.parent_process()
+    sentinel = getattr(parent, "sentinel", None)
+    while os.getppid() == parent_pid:
+        if sentinel is not None:
+            if wait([sentinel], 1.0):
+                break
+        else:
+            time.sleep(1.0)
+    os._exit(0)
+
+
+def start(name: str, build_ref: str, inputs_blob: bytes, parent_pid: int) -> None:
+    """The pool's initializer: leave the real-time class, ignore SIGINT, go with the parent,
+    then import ``build_ref`` (``"module:function"``) and load the inputs."""
+    policy = _leave_realtime()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with_parent, args=(parent_pid,), name="parent_watch",
+                     daemon=True).start()
+    module, _, func = build_ref.partition(":")
+    _STATE.update(name=name, policy=policy,
+                  build=getattr(importlib.import_module(module), func),
+                  inputs=pickle.loads(inputs_blob))
+
+
+def build(design):
+    """One build on the worker: ``(built, t_start, t_end, pid)``, the times from
+    ``time.monotonic`` (one clock for every process of the machine). A ``ValueError`` (the
+    design refused) goes back to the node as it is."""
+    t0 = time.monotonic()
+    out = _STATE["build"](_STATE["inputs"], design)
+    return out, t0, time.monotonic(), os.getpid()
+
+
+def describe() -> dict:
+    """What the worker is (the node's warm-up call, and the tests' outside look): its pid,
+    scheduling, niceness, and whether rclpy or a node module was imported into it."""
+    return {"pid": os.getpid(), "ppid": os.getppid(), "policy": os.sched_getscheduler(0),
+            "nice": os.nice(0), "name": _STATE.get("name"), "left_realtime": _STATE.get("policy"),
+            "rclpy": any(m == "rclpy" or m.startswith("rclpy.") for m in sys.modules),
+            "nodes": sorted(m for m in sys.modules if m.startswith("orthosis_ros.nodes"))}
