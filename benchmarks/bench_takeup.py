@@ -1,24 +1,29 @@
 """Benchmark: how long the control path stalls while a running bringup takes up a new design.
 
-Run: ``source scripts/env.sh; .venv/bin/python benchmarks/bench_takeup.py [--rates 100 500]
-[--modes multi loop] [--optimize]``.
+Run: ``source scripts/env.sh; .venv/bin/python benchmarks/bench_takeup.py [--rates 100 500
+1000] [--modes multi loop] [--workers thread process] [--optimize]``.
 
-Per rate and mode, two bringups (``orthosis bringup --record``, its own process), one after the
-other in the same conditions: the reference, with no design published, and the take-up run,
-where this process (foreign to the bringup) publishes four designs on
+Per rate and mode, bringups (``orthosis bringup --record``, its own process) one after the
+other in the same conditions: the reference, with no design published, then one take-up run
+per take-up worker (``$ORTHOSIS_TAKEUP_WORKER``, :mod:`orthosis_ros.ros.takeup`): ``thread``,
+the build on a thread of the node's process (before), and ``process``, in its worker process
+(after). In a take-up run this process (foreign to the bringup) publishes four designs on
 ``mechanism_design`` 2.5 s apart (one does not assemble and is refused), as
-test/test_takeup_live.py does (test/live_takeup.py). ``--optimize`` adds a multi-mode run at
-each rate where ``orthosis optimize`` (GA, population 20, 10 generations, not niced) is the
-publisher, its CPU load on the same machine.
+test/test_takeup_live.py does (test/live_takeup.py). ``--optimize`` adds multi-mode runs where
+``orthosis optimize`` (GA, population 20, 10 generations, not niced) is the publisher, its CPU
+load on the same machine.
 
-A tick's *answer time* is from its stamp (the gait-phase node's clock just before it
-publishes ``gait/reference``; in loop mode the loop's tick) to the bringup's recorder
-receiving the driver's ``joint_states`` of that tick: the whole control path (phase ->
-dynamics -> driver) plus the hop to the recorder. A take-up window is from a design's
-publication to 1 s after the first tick on it (1 s after the publication for the refused one).
-The *stall* of the window is its largest answer time less the reference run's median answer
-time, printed in periods. Also: ticks answered (every reference stamp with its command and
-joint state), safety events, the largest gap between reference stamps.
+The figure is the largest gap between two consecutive control ticks, in periods: in loop mode
+between the loop's tick stamps (its tick clock), in multi mode between the dynamics node's
+``motor/command`` messages as the bringup's recorder received them (the dynamics node's
+output; the recorder's own delays are in it, and in the reference). A take-up window is from a
+design's publication to 1 s after the first tick on it (1 s after the publication for the
+refused one); the first second of a run is left out. Printed: the largest gap inside the
+take-up windows, outside them in the same run, and in the reference run, and inside against
+the reference; ticks answered (every reference stamp with its command and joint state),
+designs taken up, publish to first tick, safety events; each node's "took up" line (build time
+and where, hand-off from the worker, the node-side finish); and the hand-off's own cost, the
+largest ``pickle.loads`` of a build's result in this process, per rate.
 
 The machine is shared (2 cores): the load average is printed before and after each run, and
 the reference run is the same-conditions floor.
@@ -132,8 +137,13 @@ def main() -> None:
                 optimize = None
                 if pub is None:
                     optimize = ["--population", "20", "--generations", "10", "--workers", "1"]
-                r, a, l0, l1 = _one(tmp / label, rate, mode, pub, optimize=optimize,
-                                    worker=worker)
+                try:
+                    r, a, l0, l1 = _one(tmp / label, rate, mode, pub, optimize=optimize,
+                                        worker=worker)
+                except AssertionError as exc:  # the gait did not start (the machine's load)
+                    print(f"{rate:g} Hz {mode:5s} {label:9s}: {exc} (load "
+                          f"{os.getloadavg()[0]:.1f})", flush=True)
+                    continue
                 skip = int(rate)  # the first second: start-up
                 inside, outside = lt.largest_gaps(a, source, skip)
                 if label == "reference":

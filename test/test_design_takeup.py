@@ -25,6 +25,7 @@ import pytest
 import yaml
 from numpy.testing import assert_allclose
 
+from orthosis_ros.ros import takeup_worker
 from orthosis_ros.ros.takeup import DesignTakeUp
 
 REPO = Path(__file__).resolve().parent.parent
@@ -345,7 +346,8 @@ def test_the_worker_process_leaves_the_realtime_class_and_runs_below_the_node() 
     try:
         pid = t.worker_info()["pid"]
         assert os.sched_getscheduler(pid) == os.SCHED_OTHER
-        assert _nice_of(pid) >= _nice_of(os.getpid()) + 10
+        assert takeup_worker.WORKER_NICE > 0
+        assert _nice_of(pid) >= _nice_of(os.getpid()) + takeup_worker.WORKER_NICE
     finally:
         t.shutdown()
 

@@ -13,8 +13,8 @@ input. On a worker *thread* it still shares the node process's interpreter lock 
   (:func:`start_worker_pool`: ``concurrent.futures.ProcessPoolExecutor`` over the ``spawn``
   start method, never a fork of an rclpy process) and sends it, once, what every build of this
   node reads (``inputs``: for the pinion columns, :func:`knee_inputs` of the node's table);
-  the worker leaves the real-time class, runs at nice +10 and imports only numpy and
-  ``orthosis_ros.core`` (:mod:`orthosis_ros.ros.takeup_worker`);
+  the worker leaves the real-time class, runs at nice +5 and imports only numpy and
+  ``orthosis_ros.core.fourbar`` (:mod:`orthosis_ros.ros.takeup_worker`);
 * :meth:`DesignTakeUp.submit` (from the subscription callback) hands the design over and
   returns at once; a newer design supersedes one still waiting (the latest wins);
 * the worker builds (``build(inputs, design)``, a module-level function:
@@ -51,9 +51,9 @@ from typing import Any, Callable, Generic, Optional, TypeVar
 
 import numpy as np
 
-from ..core import fourbar as fb
 from ..core.reference import KNEE_INDEX
 from . import takeup_worker
+from .takeup_worker import NOT_ASSEMBLED, build_pinion_columns
 
 __all__ = ["SWITCH_INTERVAL_S", "WORKER_ENV", "WORKERS", "TakeUpResult", "DesignTakeUp",
            "knee_inputs", "build_pinion_columns", "with_pinion_columns", "start_worker_pool",
@@ -67,8 +67,6 @@ SWITCH_INTERVAL_S = 1e-4
 WORKER_ENV = "ORTHOSIS_TAKEUP_WORKER"
 #: worker kinds: a process (the default with ``inputs``) or the node process's own thread
 WORKERS = ("process", "thread")
-#: the refusal of a design that does not assemble at every tick
-NOT_ASSEMBLED = "the four-bar does not assemble over the whole gait cycle"
 _SWITCH_LOCK = threading.Lock()
 _SWITCH_USERS = [0, 0.005]
 _GC_LOCK = threading.Lock()
@@ -85,27 +83,6 @@ def knee_inputs(table) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return (np.ascontiguousarray(table.q[:, cols]), np.ascontiguousarray(table.qd[:, cols]),
             np.ascontiguousarray(table.qdd[:, cols]),
             np.ascontiguousarray(table.knee_torque_nm))
-
-
-def build_pinion_columns(inputs, design: fb.FourBarDesign):
-    """The worker's build: ``design``'s four-bar ratio d knee / d pinion, pinion speed [rad/s]
-    and assembly, (n, 2) each, at the ticks of :func:`knee_inputs` (as
-    :func:`orthosis_ros.core.reference.pinion_columns` computes them).
-
-    Raises
-    ------
-    ValueError
-        :data:`NOT_ASSEMBLED`, if the four-bar does not assemble at every tick.
-    """
-    q, qd, qdd, tau = inputs
-    ratio, speed = np.empty_like(tau), np.empty_like(tau)
-    valid = np.empty(tau.shape, dtype=bool)
-    for i in range(tau.shape[1]):
-        m = fb.analyze(design, q[:, i], qd[:, i], qdd[:, i], tau[:, i])
-        ratio[:, i], speed[:, i], valid[:, i] = m.dknee_dpinion, m.pinion_speed_rad_s, m.valid
-    if not valid.all():
-        raise ValueError(NOT_ASSEMBLED)
-    return ratio, speed, valid
 
 
 def with_pinion_columns(table, columns):

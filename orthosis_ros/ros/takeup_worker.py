@@ -1,15 +1,17 @@
-"""The take-up worker process's side of :mod:`orthosis_ros.ros.takeup` (stdlib imports only).
+"""The take-up worker process's side of :mod:`orthosis_ros.ros.takeup` (stdlib imports at the
+top: numpy and ``core.fourbar`` are imported only once the worker has left the real-time
+class).
 
 A node's :class:`~orthosis_ros.ros.takeup.DesignTakeUp` starts one worker process (the
 ``spawn`` start method: a fresh interpreter, never a fork of an rclpy process) whose
-initializer is :func:`start`. What the worker must not inherit is dropped before anything heavy
-is imported: the real-time scheduling class of a node process under ``SCHED_FIFO``
-(``orthosis bringup --rt-priority``; a build is not real-time work, and at the control
-threads' priority its 50-300 ms of CPU would queue them on a 2-core machine) and SIGINT (Ctrl-C
-reaches the node's whole process group; the node stops its worker). Then the build function is
-imported by name and the node's inputs (pickled by the node) are loaded: numpy and
-``orthosis_ros.core``, never rclpy (the node's ``__main__`` is hidden from the spawn, see
-:func:`orthosis_ros.ros.takeup.start_worker_pool`).
+initializer is :func:`start` and whose build for the nodes is :func:`build_pinion_columns`.
+What the worker must not inherit is dropped before anything heavy is imported: the real-time
+scheduling class of a node process under ``SCHED_FIFO`` (``orthosis bringup --rt-priority``;
+a build is not real-time work, and at the control threads' priority its CPU would queue them
+on a 2-core machine) and SIGINT (Ctrl-C reaches the node's whole process group; the node stops
+its worker). Then the build function is imported by name and the node's inputs (pickled by
+the node) are loaded: numpy and ``orthosis_ros.core.fourbar``, never rclpy (the node's
+``__main__`` is hidden from the spawn, see :func:`orthosis_ros.ros.takeup.start_worker_pool`).
 
 A node process that dies without shutting its pool down (SIGKILL) takes its worker with it:
 a daemon thread waits on the parent's sentinel (and checks the parent pid once a second) and
@@ -26,10 +28,18 @@ import sys
 import threading
 import time
 
-__all__ = ["WORKER_NICE", "start", "build", "describe"]
+__all__ = ["WORKER_NICE", "NOT_ASSEMBLED", "start", "build", "describe",
+           "build_pinion_columns"]
 
-#: niceness the worker adds to the node's (time-shared, below every control process)
-WORKER_NICE = 10
+#: niceness the worker adds to the node's. Under ``orthosis bringup`` the node processes are
+#: ``SCHED_FIFO`` and any time-shared worker runs only on CPU they leave; with time-shared
+#: nodes (a test, a launch without real-time priority) the worker's build (50-70 ms of CPU at
+#: 1 kHz) gets about a quarter of a core it shares with a node (CFS weights 335 : 1024). Not
+#: lower: at +10 the worker's start-up (0.2 s of CPU) took over 10 s on this machine at load 13
+#: and the first design's take-up with it
+WORKER_NICE = 5
+#: the refusal of a design that does not assemble at every tick
+NOT_ASSEMBLED = "the four-bar does not assemble over the whole gait cycle"
 
 _STATE: dict = {}
 
@@ -86,6 +96,34 @@ def build(design):
     t0 = time.monotonic()
     out = _STATE["build"](_STATE["inputs"], design)
     return out, t0, time.monotonic(), os.getpid()
+
+
+def build_pinion_columns(inputs, design):
+    """The nodes' build: ``design``'s four-bar ratio d knee / d pinion, pinion speed [rad/s]
+    and assembly, (n, 2) each, at the ticks of ``inputs``
+    (:func:`orthosis_ros.ros.takeup.knee_inputs`: the knees' reference angle, rate,
+    acceleration and required torque), as :func:`orthosis_ros.core.reference.pinion_columns`
+    computes them. Here, not in ``takeup``, so that the worker imports only numpy and
+    ``core.fourbar`` (0.12 s of CPU, against 0.64 s with ``core.reference`` and scipy).
+
+    Raises
+    ------
+    ValueError
+        :data:`NOT_ASSEMBLED`, if the four-bar does not assemble at every tick.
+    """
+    import numpy as np
+
+    from ..core import fourbar as fb
+
+    q, qd, qdd, tau = inputs
+    ratio, speed = np.empty_like(tau), np.empty_like(tau)
+    valid = np.empty(tau.shape, dtype=bool)
+    for i in range(tau.shape[1]):
+        m = fb.analyze(design, q[:, i], qd[:, i], qdd[:, i], tau[:, i])
+        ratio[:, i], speed[:, i], valid[:, i] = m.dknee_dpinion, m.pinion_speed_rad_s, m.valid
+    if not valid.all():
+        raise ValueError(NOT_ASSEMBLED)
+    return ratio, speed, valid
 
 
 def describe() -> dict:
