@@ -12,8 +12,9 @@ design at the tick's phase, in publication order, each good design is taken up, 
 does not assemble (mounting 60 deg) never is and the design before it stays until the next;
 and the safety states stay OK (no stale_input, no trip) and the bringup reports 0 safety
 events; every node's log says the design was built in its worker process. At 100, 500 and 1000
-Hz in both modes (the dynamics node's rate_hz allows 25-1000 Hz). ``orthosis optimize --publish`` is the second foreign publisher: its GA runs on the
-same machine while the gait runs, at normal priority, and its design is taken up the same way.
+Hz in both modes (the dynamics node's rate_hz allows 25-1000 Hz). ``orthosis optimize
+--publish`` is the second foreign publisher: its GA runs on the same machine while the gait
+runs, at normal priority, and its design is taken up the same way.
 
 Timing-sensitive on a shared 2-core machine: a run that trips also reports its largest gaps
 (re-run alone before believing it). The timing figures are benchmarks/bench_takeup.py's.

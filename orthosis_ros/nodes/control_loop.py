@@ -294,7 +294,7 @@ class ControlLoopNode(LoopObservation, LifecycleNode):
         self.takeup = DesignTakeUp(
             build_pinion_columns, "control_loop", inputs=knee_inputs(controller.table),
             finish=lambda d, c: (controller.prepared_for(d, *c),
-                                 with_pinion_columns(drive.table, c), d))
+                                 with_pinion_columns(drive.table, c), d), warm=mech)
         self._make_interface()
         n = 1 << 20  # per-tick timing kept for the stats file (wraps after ~9 min at 2 kHz)
         # lateness, tick to command, tick (s), deadline from the start (s), deadlines skipped

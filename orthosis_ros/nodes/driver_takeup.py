@@ -1,18 +1,15 @@
 """The simulated driver's take-up of a published design (:class:`DriverDesignTakeUp`, a part
 of :class:`orthosis_ros.nodes.sim_driver.SimDriver`): the transmission's table for a new
-four-bar built in a worker process (:mod:`orthosis_ros.ros.takeup`) and swapped in at a reference
-tick; a design that does not assemble over the whole cycle is refused by name.
+four-bar built in a worker process (:mod:`orthosis_ros.ros.takeup`) and swapped in at a
+reference tick; a design that does not assemble over the whole cycle is refused by name.
 """
 
 from __future__ import annotations
-
-import dataclasses
 
 import yaml
 from std_msgs.msg import String
 
 from ..core import fourbar as fb
-from ..core.reference import pinion_columns
 from ..ros.takeup import with_pinion_columns
 from ..ros.topics import DESIGN_TOPIC
 
@@ -23,28 +20,11 @@ class DriverDesignTakeUp:
     """Design take-up methods of the simulated driver (a mixin over its ``table``,
     ``mechanism``, ``plant`` and ``takeup``)."""
 
-    def prepare_design(self, design: fb.FourBarDesign) -> tuple:
-        """The table for ``design`` (safe on a worker: reads, never writes, the current one);
-        ValueError if it does not assemble over the whole gait cycle."""
-        tb = self.table  # only the pinion columns depend on the four-bar (as the controller's)
-        ratio, speed, valid = pinion_columns(design, tb.q, tb.qd, tb.qdd, tb.knee_torque_nm)
-        table = dataclasses.replace(tb, dknee_dpinion=ratio, pinion_speed_rad_s=speed,
-                                    valid=valid)
-        if not table.valid.all():
-            raise ValueError("the four-bar does not assemble over the whole gait cycle")
-        return table, design
-
     def finish_design(self, design: fb.FourBarDesign, columns) -> tuple:
         """On the take-up thread, after the worker process built ``design``'s pinion columns
         (:func:`orthosis_ros.ros.takeup.build_pinion_columns`, which refuses a design that does
         not assemble): the table and the design the swap assigns."""
         return with_pinion_columns(self.table, columns), design
-
-    def take_up(self, design: fb.FourBarDesign) -> None:
-        """Switch the transmission to ``design`` now; ValueError (and no change) if it does
-        not assemble over the whole gait cycle."""
-        # the required knee torques do not depend on the four-bar: the plant keeps its table
-        self.table, self.mechanism = self.prepare_design(design)
 
     def _swap_design(self) -> None:
         done = self.takeup.poll() if self.takeup is not None else None
@@ -60,7 +40,7 @@ class DriverDesignTakeUp:
         if self.plant is None:
             return
         try:
-            # built on the worker, swapped in at the next reference tick (ros/takeup.py)
+            # built in the worker process, swapped in at the next reference tick (ros/takeup.py)
             self.takeup.submit(fb.from_mapping(yaml.safe_load(msg.data)))
         except (ValueError, yaml.YAMLError) as exc:
             self.get_logger().error(f"{DESIGN_TOPIC} refused: {exc}")

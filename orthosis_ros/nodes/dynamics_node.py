@@ -101,7 +101,7 @@ class DynamicsNode(Node):
         # (ros/takeup.py)
         self.takeup = DesignTakeUp(build_pinion_columns, "dynamics",
                                    inputs=knee_inputs(self.ctl.table),
-                                   finish=self._finish_design)
+                                   finish=self._finish_design, warm=mech)
         # callbacks of this node never overlap, so this is between ticks too; it takes a
         # design up when no reference comes (one attribute read otherwise)
         self.create_timer(0.1, self._swap_design)

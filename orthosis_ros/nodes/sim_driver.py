@@ -276,7 +276,8 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
         self.pending = None  # (phase time s, stamp, stamp ns, wall s) of a tick not yet stepped
         # built in a worker process from the table's knee columns (ros/takeup.py)
         self.takeup = DesignTakeUp(build_pinion_columns, "sim_driver",
-                                   inputs=knee_inputs(self.table), finish=self.finish_design)
+                                   inputs=knee_inputs(self.table), finish=self.finish_design,
+                                   warm=self.mechanism)
         # callbacks of this node never overlap, so this is between ticks too; it takes a
         # design up when no reference comes (one attribute read otherwise)
         self.subs_timer = self.create_timer(0.1, self._swap_design)

@@ -162,8 +162,13 @@ class _GcPaused:
                     gc.enable()
 
 
-def start_worker_pool(name: str, build: Callable, inputs: Any) -> ProcessPoolExecutor:
-    """One worker process for ``build(inputs, design)``, started now (see the module).
+def start_worker_pool(name: str, build: Callable, inputs: Any,
+                      warm: Any = _UNSET) -> ProcessPoolExecutor:
+    """One worker process for ``build(inputs, design)``, started now (see the module); with
+    ``warm``, a design built there once right away, its result dropped: the worker's imports
+    (``core.fourbar``, with the first design unpickled) and first-call costs are paid at
+    configure, not by the first take-up (seen: 107-197 ms from publication to the first tick on
+    the first design without it, 15-45 ms on the later ones).
 
     The ``spawn`` start method starts a fresh interpreter, which by default imports the
     parent's ``__main__`` again (a node module, and rclpy with it): while the process is
@@ -188,6 +193,8 @@ def start_worker_pool(name: str, build: Callable, inputs: Any) -> ProcessPoolExe
             pool.submit(takeup_worker.describe)  # the process starts in this call
         finally:
             sys.modules["__main__"] = main
+    if warm is not _UNSET:
+        pool.submit(takeup_worker.build, warm)  # a refusal here is dropped with the result
     return pool
 
 
@@ -212,11 +219,14 @@ class DesignTakeUp(Generic[T]):
     worker : {"process", "thread"}, optional
         Default: ``$ORTHOSIS_TAKEUP_WORKER``, else ``"process"`` with ``inputs`` and
         ``"thread"`` without.
+    warm : optional
+        A design (the node's start-up one) the worker process builds once at construction,
+        so that the first take-up does not pay its start-up (:func:`start_worker_pool`).
     """
 
     def __init__(self, build: Callable, name: str = "design", *, inputs: Any = _UNSET,
                  finish: Optional[Callable[[Any, Any], T]] = None,
-                 worker: Optional[str] = None) -> None:
+                 worker: Optional[str] = None, warm: Any = _UNSET) -> None:
         if worker is None:
             worker = (os.environ.get(WORKER_ENV) or "process") if inputs is not _UNSET \
                 else "thread"
@@ -242,7 +252,7 @@ class DesignTakeUp(Generic[T]):
         self.restarts = 0
         self._procs: Optional[ProcessPoolExecutor] = None
         if worker == "process":
-            self._procs = start_worker_pool(name, build, inputs)
+            self._procs = start_worker_pool(name, build, inputs, warm)
 
     # the worker ------------------------------------------------------------------------------
     def worker_info(self, timeout_s: float = 60.0) -> Optional[dict]:
