@@ -6,8 +6,9 @@ take-up is held (a file the worker waits on, or an event on the node's finish) w
 keeps ticking, so every tick in that window is answered, with the old design, before the
 take-up ends; the swap then happens at a tick boundary, on the control thread, with the new
 design's numbers (the core's fb.analyze as reference) at 100, 500 and 1000 Hz. From outside
-the node (``/proc``, signals): the worker process has no rclpy in it, runs time-shared below
-the node, and is gone after ``destroy_node``, SIGTERM or SIGKILL of the node's process.
+the node (``/proc``, signals): the worker process has no rclpy in it, runs time-shared (out of
+the real-time class), and is gone after ``destroy_node``, SIGTERM or SIGKILL of the node's
+process.
 """
 
 from __future__ import annotations
@@ -332,7 +333,7 @@ def test_a_closure_build_needs_the_thread_worker_and_a_bad_worker_is_named() -> 
         DesignTakeUp(takeup_builds.quick, "unit", inputs=None, worker="fiber")
 
 
-def test_the_worker_process_leaves_the_realtime_class_and_runs_below_the_node() -> None:
+def test_the_worker_process_leaves_the_realtime_class() -> None:
     """A lifecycle node configures under bringup's SCHED_FIFO: its worker must not build at
     the control threads' real-time priority (read from outside, /proc and sched_getscheduler)."""
     try:
@@ -346,7 +347,6 @@ def test_the_worker_process_leaves_the_realtime_class_and_runs_below_the_node() 
     try:
         pid = t.worker_info()["pid"]
         assert os.sched_getscheduler(pid) == os.SCHED_OTHER
-        assert takeup_worker.WORKER_NICE > 0
         assert _nice_of(pid) >= _nice_of(os.getpid()) + takeup_worker.WORKER_NICE
     finally:
         t.shutdown()

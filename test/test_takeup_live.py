@@ -74,7 +74,8 @@ def _check(r: lt.Run, a: lt.Analysis, expected_ticks: int, refused: tuple[int, .
 # need about 1.6-1.7 cores of real-time CPU at 500 Hz (the nodes 1.2, bringup's recorders
 # 0.45-0.5), and the kernel stops every real-time thread of a CPU for up to 50 ms once they have
 # used 95 % of it in a second (benchmarks/stall_probe.py, README "Live take-up"). The take-up's
-# build is not among that CPU: it runs in a time-shared worker process at nice +5
+# build is not among that CPU: it runs in a time-shared worker process, below the nodes'
+# SCHED_FIFO
 # (ros/takeup.py). Another real-time process on the machine (a second bringup) makes the highest
 # rates trip with no design published at all: re-run alone before believing a failure
 RATES = [("multi", 100.0), ("multi", 500.0),

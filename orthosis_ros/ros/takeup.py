@@ -13,7 +13,8 @@ input. On a worker *thread* it still shares the node process's interpreter lock 
   (:func:`start_worker_pool`: ``concurrent.futures.ProcessPoolExecutor`` over the ``spawn``
   start method, never a fork of an rclpy process) and sends it, once, what every build of this
   node reads (``inputs``: for the pinion columns, :func:`knee_inputs` of the node's table);
-  the worker leaves the real-time class, runs at nice +5 and imports only numpy and
+  the worker leaves the real-time class (time-shared, below the control threads under
+  bringup's ``SCHED_FIFO``) and imports only numpy and
   ``orthosis_ros.core.fourbar`` (:mod:`orthosis_ros.ros.takeup_worker`);
 * :meth:`DesignTakeUp.submit` (from the subscription callback) hands the design over and
   returns at once; a newer design supersedes one still waiting (the latest wins);

@@ -31,13 +31,13 @@ import time
 __all__ = ["WORKER_NICE", "NOT_ASSEMBLED", "start", "build", "describe",
            "build_pinion_columns"]
 
-#: niceness the worker adds to the node's. Under ``orthosis bringup`` the node processes are
-#: ``SCHED_FIFO`` and any time-shared worker runs only on CPU they leave; with time-shared
-#: nodes (a test, a launch without real-time priority) the worker's build (50-70 ms of CPU at
-#: 1 kHz) gets about a quarter of a core it shares with a node (CFS weights 335 : 1024). Not
-#: lower: at +10 the worker's start-up (0.2 s of CPU) took over 10 s on this machine at load 13
-#: and the first design's take-up with it
-WORKER_NICE = 5
+#: niceness the worker adds to the node's: none. Under ``orthosis bringup`` the node processes
+#: are ``SCHED_FIFO``, and a time-shared worker runs only on CPU they leave, whatever its
+#: niceness; with time-shared nodes (a test, a launch without real-time priority) it competes as
+#: the node's own thread did, without its interpreter lock. Higher niceness only lets other
+#: users' work starve the take-up: at +10 the worker's start-up (0.2 s of CPU) took over 10 s
+#: at load 13, and at +5 the first design waited 2.75 s at load 15 (``bench_takeup``)
+WORKER_NICE = 0
 #: the refusal of a design that does not assemble at every tick
 NOT_ASSEMBLED = "the four-bar does not assemble over the whole gait cycle"
 
@@ -53,11 +53,12 @@ def _leave_realtime() -> str:
             done.append("SCHED_OTHER")
     except OSError as exc:  # pragma: no cover - leaving a real-time class needs no privilege
         done.append(f"scheduling unchanged ({exc})")
-    try:
-        os.nice(WORKER_NICE)
-        done.append(f"nice +{WORKER_NICE}")
-    except OSError as exc:  # pragma: no cover
-        done.append(f"nice unchanged ({exc})")
+    if WORKER_NICE:
+        try:
+            os.nice(WORKER_NICE)
+            done.append(f"nice +{WORKER_NICE}")
+        except OSError as exc:  # pragma: no cover
+            done.append(f"nice unchanged ({exc})")
     return ", ".join(done)
 
 
