@@ -11,8 +11,9 @@ design the run had taken up by then, equal to 1e-9 to the core's ``analyze_gait`
 design at the tick's phase, in publication order, each good design is taken up, the one that
 does not assemble (mounting 60 deg) never is and the design before it stays until the next;
 and the safety states stay OK (no stale_input, no trip) and the bringup reports 0 safety
-events; every node's log says the design was built in its worker process. At 100, 500 and 1000
-Hz in both modes (the dynamics node's rate_hz allows 25-1000 Hz). ``orthosis optimize
+events; every node's log says the design was built in its worker process. Multi at 100 and 500 Hz,
+loop at 100, 500 and 1000 Hz (multi at 1 kHz does not hold on this machine with no design
+published; see RATES). ``orthosis optimize
 --publish`` is the second foreign publisher: its GA runs on the same machine while the gait
 runs, at normal priority, and its design is taken up the same way.
 
@@ -70,16 +71,19 @@ def _check(r: lt.Run, a: lt.Analysis, expected_ticks: int, refused: tuple[int, .
         assert window.any() and np.all(a.design_index[window] == i - 1), where
 
 
-# multi-process at 500 Hz and above is on the edge of this 2-core machine: its five processes
-# need about 1.6-1.7 cores of real-time CPU at 500 Hz (the nodes 1.2, bringup's recorders
-# 0.45-0.5), and the kernel stops every real-time thread of a CPU for up to 50 ms once they have
-# used 95 % of it in a second (benchmarks/stall_probe.py, README "Live take-up"). The take-up's
-# build is not among that CPU: it runs in a time-shared worker process, below the nodes'
-# SCHED_FIFO
-# (ros/takeup.py). Another real-time process on the machine (a second bringup) makes the highest
-# rates trip with no design published at all: re-run alone before believing a failure
-RATES = [("multi", 100.0), ("multi", 500.0),
-         pytest.param("multi", 1000.0, marks=pytest.mark.flaky(reruns=2)),
+# multi-process at 500 Hz is on the edge of this 2-core machine: its five processes need about
+# 1.6-1.7 cores of real-time CPU (the nodes 1.2, bringup's recorders 0.45-0.5), and the kernel
+# stops every real-time thread of a CPU for up to 50 ms once they have used 95 % of it in a
+# second (benchmarks/stall_probe.py, README "Live take-up"). The take-up's build is not among
+# that CPU: it runs in a time-shared worker process, below the nodes' SCHED_FIFO
+# (ros/takeup.py). Another real-time process on the machine (a second bringup) makes it trip
+# with either take-up worker (seen this session: 2 runs of each tripped on stale_input while
+# another session ran a 500 Hz multi bringup): rerun, and re-run alone before believing a
+# failure. Multi-process at 1 kHz is not here: on this machine its reference runs, with no design
+# published at all, trip (bench_takeup, load 4-13: driver_latched, dbm_below_margin); the
+# dynamics node's take-up at 1 kHz is test_design_takeup's, and the loop's is below
+RATES = [("multi", 100.0),
+         pytest.param("multi", 500.0, marks=pytest.mark.flaky(reruns=2)),
          ("loop", 100.0), ("loop", 500.0),
          pytest.param("loop", 1000.0, marks=pytest.mark.flaky(reruns=2))]
 
