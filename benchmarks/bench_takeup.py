@@ -85,8 +85,9 @@ def _took_up(r) -> list[str]:
 
 def handoff_figures(rates) -> list[str]:
     """The node-side cost of receiving a process worker's build: the pickled pinion columns'
-    size and the largest ``pickle.loads`` of 50 (one C call holding the interpreter), per
-    rate, against the period."""
+    size and ``pickle.loads`` of them (one C call holding the interpreter), 200 times: the
+    median and largest wall time, against the period, and the largest CPU time (a wall time
+    far above it is this process descheduled, not the call)."""
     import pickle
     import time
 
@@ -103,13 +104,16 @@ def handoff_figures(rates) -> list[str]:
     for rate in rates:
         inputs = knee_inputs(reference_table(body, gait, mech, rate))
         blob = pickle.dumps(build_pinion_columns(inputs, mech))
-        worst = 0.0
-        for _ in range(50):
-            t0 = time.perf_counter()
+        wall, cpu = [], []
+        for _ in range(200):
+            t0, c0 = time.perf_counter(), time.thread_time()
             pickle.loads(blob)
-            worst = max(worst, time.perf_counter() - t0)
-        out.append(f"{rate:g} Hz: result {len(blob) / 1e3:.0f} kB, largest pickle.loads "
-                   f"{worst * 1e6:.0f} us = {worst * rate:.3f} periods")
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
+        med, worst, worst_cpu = float(np.median(wall)), max(wall), max(cpu)
+        out.append(f"{rate:g} Hz: result {len(blob) / 1e3:.0f} kB, pickle.loads median "
+                   f"{med * 1e6:.0f} us, largest {worst * 1e6:.0f} us = {worst * rate:.3f} "
+                   f"periods (its CPU time: largest {worst_cpu * 1e6:.0f} us)")
     return out
 
 
