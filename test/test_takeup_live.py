@@ -81,7 +81,9 @@ def _check(r: lt.Run, a: lt.Analysis, expected_ticks: int, refused: tuple[int, .
 # another session ran a 500 Hz multi bringup): rerun, and re-run alone before believing a
 # failure. Multi-process at 1 kHz is not here: on this machine its reference runs, with no design
 # published at all, trip (bench_takeup, load 4-13: driver_latched, dbm_below_margin); the
-# dynamics node's take-up at 1 kHz is test_design_takeup's, and the loop's is below
+# dynamics node's take-up at 1 kHz is test_design_takeup's, and the loop's is below. The loop
+# at 1 kHz is on the edge too: at load 3 it tripped stale_input with either worker (41-91 ms
+# reference gaps; process worker 2 passes in 5 single runs this session, thread 0 in 2)
 RATES = [("multi", 100.0),
          pytest.param("multi", 500.0, marks=pytest.mark.flaky(reruns=2)),
          ("loop", 100.0), ("loop", 500.0),
