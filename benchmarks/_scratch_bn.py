@@ -509,7 +509,20 @@ def sleep_loop_missed(rate_hz: float, seconds: float
     deadlines (no ROS), run alone. (share of periods woken more than one period late in %,
     worst lateness in us, lateness p50/p99/max in us: the floor of the loop's tick-start
     jitter; its thread's CPU as a share of one core: what waking at the rate costs alone, the
-    floor of the loop thread's CPU)."""
+    floor of the loop thread's CPU). With ``--loop-priority`` it runs at the loop thread's
+    SCHED_FIFO priority (a time-shared floor beside a real-time loop would flatter the loop),
+    then goes back to time-sharing."""
+    prio = LOOP_PRIORITY[0]
+    if prio > 0:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    try:
+        return _sleep_loop(rate_hz, seconds)
+    finally:
+        if prio > 0:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def _sleep_loop(rate_hz: float, seconds: float) -> tuple[float, float, list[float], float]:
     period = 1.0 / rate_hz
     n = int(rate_hz * seconds)
     c0 = time.thread_time()
@@ -577,7 +590,7 @@ def run_loop(mode: str, rate_hz: float, seconds: float, executor_kind: str = "si
     control = rclpy.create_node("bench_control")
     executor.add_node(control)
     try:
-        if False: kids.start([sys.executable, "-m", "orthosis_ros.nodes.recorder", "--ros-args",
+        kids.start([sys.executable, "-m", "orthosis_ros.nodes.recorder", "--ros-args",
                     "-p", f"bag_path:={bag}", "-p", f"topics:={json.dumps(topics)}",
                     "-p", f"types:={json.dumps(types)}"], "recorder")
         kids.start([sys.executable, "-m", "orthosis_ros.nodes.control_loop", "--ros-args",
@@ -588,7 +601,7 @@ def run_loop(mode: str, rate_hz: float, seconds: float, executor_kind: str = "si
         def matched():
             r = _trigger(control, executor, "/control_loop/connections")
             pub = json.loads(r.message)["pub"]
-            return True
+            return all(pub.get(t, 0) >= 1 for t in topics)
         # configure builds the tables of one cycle on the tick grid (seconds at 2 kHz)
         if not _wait(executor, matched, 120.0):
             raise RuntimeError("the recorder did not match every topic of the loop")
@@ -609,7 +622,7 @@ def run_loop(mode: str, rate_hz: float, seconds: float, executor_kind: str = "si
         executor.shutdown()
         rclpy.try_shutdown()
     counts: dict[str, int] = {}
-    for topic, _, _ in []:
+    for topic, _, _ in BagReader(bag).raw():
         counts[topic] = counts.get(topic, 0) + 1
     with np.load(stats_file) as z:
         late, t2c = z["lateness_s"], z["tick_to_command_s"]
@@ -618,7 +631,7 @@ def run_loop(mode: str, rate_hz: float, seconds: float, executor_kind: str = "si
     t0 = deadline[0] + WARMUP_S if deadline.size else 0.0
     sel = (deadline >= t0) & (deadline < t0 + seconds)
     ticks = stats["ticks_run"]
-    lost = {t: ticks - counts.get(t, 0) for t in PER_TICK}
+    lost = {t: ticks - counts.get(t, 0) for t in PER_TICK}; print("LOST", lost, "ticks", ticks, flush=True)
     # a period is missed when its tick starts more than a period late or is skipped (woken
     # after the next deadline), as the bare sleep loop counts its late wake-ups
     n_skip = float(skipped[sel].sum())

@@ -79,7 +79,7 @@ from ..ros import topics
 from ..ros.graph import add_connections_service
 from ..ros.params import ParamSpec, config_path, declare_all
 from ..ros.spin import run_node
-from ..ros.takeup import DesignTakeUp
+from ..ros.takeup import DesignTakeUp, build_pinion_columns, knee_inputs, with_pinion_columns
 from ..ros.topics import DESIGN_TOPIC, design_qos
 from ..sim.plant import KneePlant, MotorConfig, winding_step
 from ..sim.sensors import SensorFaults
@@ -275,7 +275,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         body = controller.body
         # the driver's table is the controller's: the same reference_table call the driver
         # node makes (computed once: at 2 kHz each costs seconds); a new design replaces the
-        # drive's (Drive.table_for), the plant keeps this one
+        # drive's (its pinion columns, from the take-up worker), the plant keeps this one
         table = controller.table
         motor = MotorConfig(vp["torque_constant_nm_per_a"], vp["current_limit_a"],
                             vp["torque_limit_nm"], vp["speed_limit_rad_s"])
@@ -299,8 +299,12 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
                                 sp, self.ring)
         self.ref_cdr = reference_cdr(clock, lp["run_token"])
         self.mechanism = mech
-        # a published design is built on a worker, swapped in between ticks (ros/takeup.py)
-        self.takeup = DesignTakeUp(self._prepare_design, "control_loop")
+        # a published design is built in a worker process (started here with the table's knee
+        # columns), finished on the take-up thread, swapped in between ticks (ros/takeup.py)
+        self.takeup = DesignTakeUp(
+            build_pinion_columns, "control_loop", inputs=knee_inputs(controller.table),
+            finish=lambda d, c: (controller.prepared_for(d, *c),
+                                 with_pinion_columns(drive.table, c), d), warm=mech)
         try:
             self._make_interface()
         except RuntimeError as exc:  # the observer process did not come up
@@ -485,13 +489,6 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
     def _on_stats(self, _req, res):
         res.success, res.message = True, json.dumps(self.stats())
         return res
-
-    def _prepare_design(self, design: fb.FourBarDesign) -> tuple:
-        """On the take-up worker (:mod:`orthosis_ros.ros.takeup`): the controller's and the
-        driver's tables for ``design``, computed without touching what the loop reads;
-        ValueError (the design is refused, nothing changes) if it does not assemble."""
-        prepared = self.loop.controller.prepare_mechanism(design, require_assembly=True)
-        return prepared, self.loop.drive.table_for(design), design
 
     def _swap_design(self) -> None:
         """Swap a built design in between two ticks (the loop's lock), both the controller's
