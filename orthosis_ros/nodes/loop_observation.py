@@ -67,9 +67,9 @@ class LoopObservation:
             ticks.publish(self.ring.take(self.rows_per_publish), after_row)
             while events and not self.active:  # the loop has stopped: send what is left
                 ticks.publish_event(events.popleft(), *live)
-            if events:
-                self.last_hb_pub = now  # the rest go with their rows at the next call
-            elif now - ticks.last_event_s >= self.p["safety_monitor"]["heartbeat_period_s"]:
+            # events left go with their rows at the next call; none: the idle heartbeat
+            period = self.p["safety_monitor"]["heartbeat_period_s"]
+            if not events and now - ticks.last_event_s >= period:
                 # no evaluation sent one (before the gait, paused, stopped): the heartbeat of
                 # the last state, as the monitor's timer sends it
                 ticks.publish_event(self._idle_heartbeat(-1), *live)
@@ -266,9 +266,7 @@ class TickPublisher:
          (r_out, out_w), (r_js, js_w), (r_ms, ms_w), (r_status, status_w), (r_zmp, zmp_w),
          (r_dbm, dbm_w)) = sinks
         for r in rows:
-            if r[68] > 0:  # after the gait: no phase or command, the driver's and monitor's
-                self._publish_readings(r, sinks)
-            else:
+            if r[68] <= 0:  # after the gait (1): no phase or command, the readings only
                 stamp = r[54]
                 sec, nsec = divmod(stamp, 1_000_000_000)
                 r_ref(ref_w(int(r[1]), stamp))
@@ -277,28 +275,21 @@ class TickPublisher:
                 r_motor(motor_w(sec, nsec, None, (r[18], r[19]), (r[27], r[28])))
                 r_out(out_w((r[3], r[12], r[13], r[25], r[26], r[27], r[28], r[20], r[21],
                              r[22], r[23], r[29], r[30])))
-                r_status(status_w(r[31:39] + r[56:68]))
-                if r[39] > 0:
-                    ms, mn = divmod(r[55], 1_000_000_000)
-                    # the motors' currents before the tick's joint states, as the driver
-                    # node sends them
-                    r_ms(ms_w(ms, mn, effort=(r[46], r[47])))
-                    r_js(js_w(ms, mn, (r[40], r[41]), (r[42], r[43]), (r[44], r[45])))
-                    if r[48] > 0 and not math.isnan(r[50]):
-                        r_zmp(zmp_w(ms, mn, r[49]))
-                        r_dbm(dbm_w(r[50]))
+            self._publish_readings(r, sinks)
             if after_row is not None:
                 after_row(r[0])
 
     @staticmethod
     def _publish_readings(r, sinks) -> None:
-        """A row after the gait: ``driver/status``, ``joint_states`` and the ZMP/DBM of the
-        reading (the driver node's own timer and the monitor go on in the node graph)."""
+        """A row's ``driver/status``, and the reading's ``motor_states``, ``joint_states``
+        and ZMP/DBM (all of a row after the gait: the driver node's own timer and the
+        monitor go on in the node graph)."""
         ((r_js, js_w), (r_ms, ms_w), (r_status, status_w), (r_zmp, zmp_w),
          (r_dbm, dbm_w)) = sinks[5:10]
         r_status(status_w(r[31:39] + r[56:68]))
         if r[39] > 0:
             ms, mn = divmod(r[55], 1_000_000_000)
+            # the motors' currents before the joint states, as the driver node sends them
             r_ms(ms_w(ms, mn, effort=(r[46], r[47])))
             r_js(js_w(ms, mn, (r[40], r[41]), (r[42], r[43]), (r[44], r[45])))
             if r[48] > 0 and not math.isnan(r[50]):
