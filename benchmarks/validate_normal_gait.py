@@ -50,8 +50,11 @@ from orthosis_ros.core.moment_validation import (
     filtered_derivatives,
     load_lab_trial,
     load_published_trial_moments,
+    model_foot_loads,
+    model_leg_with_load,
     model_leg_with_measured_load,
     stride_average,
+    trial_foot_loads,
     trial_events,
     trial_gait_table,
 )
@@ -214,6 +217,119 @@ def fix_ledger(trial, published):
     return rows
 
 
+def foot_load_localisation(body, gait, trial, published, pct):
+    """Which part of the inferred right-foot load costs what: Newton-Euler on the model's right
+    leg (``model_leg_with_load``) with each part of its load swapped for the measured one.
+
+    Rows: (label, {joint: (r cycle, stance peak error, {phase: r})}). With the model's own load
+    (first row) this is the model's torque exactly (the tests check it to 1e-9)."""
+    model = model_foot_loads(body, gait, pct)
+    meas = trial_foot_loads(trial, pct)
+    g, kin = _model_states(body, gait, pct / 100 * gait.cycle_time_s)
+    ankle = kin.points["right_ankle"][:, 0]
+    cop_meas = ankle + meas.cop_ahead_of_ankle_m["right"]
+    total_meas = meas.force_n["right"] + meas.force_n["left"]
+    share = np.where(g.double_support, np.where(g.stance_right, g.rear_share,
+                                                1.0 - g.rear_share),
+                     np.where(g.stance_right, 1.0, 0.0))
+    f_model, c_model = model.force_n["right"], model.cop_x_m["right"]
+    cases = (("model's load (= the model)", f_model, c_model),
+             ("measured force, model's CoP", meas.force_n["right"], c_model),
+             ("model's force, measured CoP", f_model, cop_meas),
+             ("model's split of measured total, meas. CoP", share[:, None] * total_meas,
+              cop_meas),
+             ("measured load", meas.force_n["right"], cop_meas))
+    ref = {j: stride_average(trial.time_s, published[j], trial_events(trial)[0], pct)
+           for j in ("hip", "knee", "ankle")}
+    spans = phases(gait)
+    stance = pct <= 100 * gait.stance_fraction
+    rows = []
+    for label, f, c in cases:
+        mo = model_leg_with_load(body, gait, pct, f, np.nan_to_num(c)).moments_nm_per_kg
+        out = {}
+        for j in ref:
+            ph = {}
+            for name, (lo, hi) in spans.items():
+                m = (pct >= lo - 1e-9) & (pct <= hi + 1e-9)
+                ph[name] = float(np.corrcoef(mo[j][m], ref[j][m])[0, 1])
+            out[j] = (float(np.corrcoef(mo[j], ref[j])[0, 1]),
+                      float(mo[j][stance].max() / ref[j][stance].max() - 1.0), ph)
+        rows.append((label, out))
+    return rows
+
+
+def foot_load_phase_errors(model, meas, spans, weight_n):
+    """Per phase, the right foot's RMS difference model - measured: vertical and fore-aft force
+    (body weights) and centre of pressure ahead of the ankle (cm, where model and plate both
+    put more than 0.1 body weights on the foot: the equivalent CoP of a small load with a free
+    moment runs off the foot)."""
+    pct = model.percent
+    out = {}
+    for name, (lo, hi) in spans.items():
+        m = (pct >= lo - 1e-9) & (pct <= hi + 1e-9)
+        d = (model.force_n["right"][m] - meas.force_n["right"][m]) / weight_n
+        dc = model.cop_ahead_of_ankle_m["right"][m] - meas.cop_ahead_of_ankle_m["right"][m]
+        loaded = ((model.force_n["right"][m, 1] > 0.1 * weight_n)
+                  & (meas.force_n["right"][m, 1] > 0.1 * weight_n))
+        dc = dc[np.isfinite(dc) & loaded]
+        out[name] = (float(np.sqrt(np.mean(d[:, 1] ** 2))), float(np.sqrt(np.mean(d[:, 0] ** 2))),
+                     float(100 * np.sqrt(np.mean(dc ** 2))) if dc.size else float("nan"))
+    return out
+
+
+def foot_load_figure(body, gait, trial, out: Path) -> None:
+    """Inferred against measured ground load per foot over the cycle: vertical and fore-aft
+    force and the centre of pressure ahead of the ankle, right and left foot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pct = np.linspace(0.0, 100.0, 401)
+    model = model_foot_loads(body, gait, pct)
+    meas = trial_foot_loads(trial, pct)
+    W = body.total_mass_kg * body.gravity_m_s2
+    total_model = (model.force_n["right"] + model.force_n["left"]) / W
+    total_meas = (meas.force_n["right"] + meas.force_n["left"]) / W
+    ev = gait.events
+    fig, axes = plt.subplots(3, 2, figsize=(13, 9), sharex=True)
+    for col, side in enumerate(("right", "left")):
+        for row, (k, label, lim) in enumerate(((1, "vertical force (body weights)", (-0.3, 2.2)),
+                                                (0, "fore-aft force (body weights)",
+                                                 (-0.45, 0.45)))):
+            ax = axes[row, col]
+            ax.plot(pct, meas.force_n[side][:, k] / W, "k-", lw=2.5, label="measured")
+            ax.plot(pct, model.force_n[side][:, k] / W, "C0-", lw=1, label="model (inferred)")
+            if row == 0:
+                ax.plot(pct, total_meas[:, 1], "k:", lw=1, label="measured, both feet")
+                ax.plot(pct, total_model[:, 1], "C3:", lw=1, label="model, both feet")
+            ax.set_ylim(*lim)
+            ax.set_ylabel(label)
+        ax = axes[2, col]
+        ax.plot(pct, 100 * meas.cop_ahead_of_ankle_m[side], "k-", lw=2.5, label="measured")
+        ax.plot(pct, 100 * model.cop_ahead_of_ankle_m[side], "C0-", lw=1,
+                label="model (equivalent CoP)")
+        fg = body.foot_geometry
+        for y in (-fg.heel_to_ankle_m, fg.sole_length_m - fg.heel_to_ankle_m):
+            ax.axhline(100 * y, color="0.5", lw=0.8, ls="--")
+        ax.set_ylim(-30, 40)
+        ax.set_ylabel("CoP ahead of the ankle (cm); heel, toe tip --")
+        ax.set_xlabel("% gait cycle (right heel strike)")
+        axes[0, col].set_title(f"{side} foot" + (" (measured: the right foot half a stride "
+                                                 "later)" if side == "left" else ""),
+                               fontsize=10)
+        for ax in axes[:, col]:
+            for e in ("left_toe_off", "left_heel_strike", "right_toe_off"):
+                ax.axvline(100 * float(ev[e]), color="0.7", lw=0.8)
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8, loc="upper right")
+    axes[2, 0].legend(fontsize=8, loc="upper left")
+    fig.suptitle("Treadmill trial: the ground load the model infers from its kinematics against "
+                 "the force plate (grey lines: the model's gait events)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+
+
 def _com_peak(body, gait, n: int = 400) -> float:
     T = gait.cycle_time_s
     g, _ = evaluate_rollover(body, gait, np.arange(n) * T / n)
@@ -332,6 +448,18 @@ def main() -> int:
           f"model's stance foot riding its "
           f"measured acceleration (14-40 %): knee r {r:.2f}, single support {r_ss:.2f}, peak "
           f"{100 * e:+.0f} %")
+    fl_model, fl_meas = model_foot_loads(body, gait, pct), trial_foot_loads(trial, pct)
+    err = foot_load_phase_errors(fl_model, fl_meas, spans, body.total_mass_kg * body.gravity_m_s2)
+    print("   right foot's load, model - measured, RMS per phase: vertical / fore-aft (body "
+          "weights) / CoP ahead of the ankle (cm, both > 0.1 BW)")
+    print("  " + "".join(f"{k:>22s}" for k in spans))
+    print("  " + "".join(f"{v[0]:8.2f} /{v[1]:5.2f} /{v[2]:5.1f}" for v in err.values()))
+    print("   which part of the right foot's inferred load costs what (Newton-Euler on the model's "
+          "leg; r cycle, stance peak error, [r per phase]):")
+    for label, out in foot_load_localisation(body, gait, trial, published, pct):
+        print(f"     {label:44s}" + " ".join(
+            f"{j} {r:5.2f} {100 * e:+5.0f}% [{' '.join(f'{x:5.2f}' for x in ph.values())}]"
+            for j, (r, e, ph) in out.items() if j in ("knee", "ankle")))
     print("   the knee as the fixes are added (r cycle, r single support, stance peak error):")
     for label, r, r_ss, e in fix_ledger(trial, published):
         print(f"     {label:52s} {r:6.2f} {r_ss:6.2f} {100 * e:+6.0f} %")
@@ -378,6 +506,9 @@ def main() -> int:
         out = ROOT / "docs" / "figures" / "lab_trial_moments.png"
         fig.savefig(out, dpi=110)
         print(f"\nwrote {out}")
+        out = ROOT / "docs" / "figures" / "lab_trial_foot_loads.png"
+        foot_load_figure(body, gait, trial, out)
+        print(f"wrote {out}")
     return 0
 
 

@@ -284,3 +284,82 @@ def test_the_models_leg_motion_carries_the_measured_moments(trial, trial_compari
         assert np.corrcoef(probe["knee"][m], knee.measured_nm_per_kg[m])[0, 1] >= 0.95, name
         model_r[name] = np.corrcoef(knee.model_nm_per_kg[m], knee.measured_nm_per_kg[m])[0, 1]
     assert model_r["single"] >= 0.85 and model_r["swing"] >= 0.9
+
+
+def test_the_feet_loads_the_model_infers_hold_its_torques(trial):
+    """``model_foot_loads`` against two independent references. (1) The two feet's forces sum
+    to the whole body's ``sum m_i (c_i'' - g)`` and their moments about the origin (force at
+    the equivalent centre of pressure on the floor) to ``sum (c_i x m_i (c_i'' - g) + I_i
+    alpha_i)``, both computed here from the kinematics. (2) Newton-Euler from the foot up on
+    the model's right leg with the right foot's load (``model_leg_with_load``) gives the
+    model's top-down Lagrangian torques (``analyze_gait``), 1e-9 of their range, over a whole
+    cycle at 1 % steps: both double supports, both single supports."""
+    from orthosis_ros.core.analysis import analyze_gait
+    from orthosis_ros.core.dynamics import segment_inertia
+    from orthosis_ros.core.kinematics import JOINTS, forward_kinematics
+    from orthosis_ros.core.moment_validation import model_foot_loads, model_leg_with_load
+    from orthosis_ros.core.rollover import evaluate_rollover
+
+    body, gait = _body_and_gait(trial, **TABLE)
+    pct = np.arange(100.0)
+    loads = model_foot_loads(body, gait, pct)
+    g, _ = evaluate_rollover(body, gait, pct / 100 * gait.cycle_time_s)
+    assert g.double_support.sum() >= 20 and (~g.double_support).sum() >= 60
+    kin = forward_kinematics(body, g.q, g.qd, g.qdd, g.stance_right, g.root, base=g.base)
+    m, inertia = segment_inertia(body)
+    pos, _, acc = kin.com()
+    f = m[None, :, None] * (acc - np.array([0.0, -body.gravity_m_s2]))
+    total_f = f.sum(axis=1)
+    total_m = (pos[..., 0] * f[..., 1] - pos[..., 1] * f[..., 0]
+               + inertia * kin.alpha).sum(axis=1)
+    fr, fl = loads.force_n["right"], loads.force_n["left"]
+    np.testing.assert_allclose(fr + fl, total_f, rtol=0, atol=1e-9 * np.abs(total_f).max())
+    mom = sum(np.where(loads.force_n[s][:, 1] > 0, np.nan_to_num(loads.cop_x_m[s]), 0.0)
+              * loads.force_n[s][:, 1] for s in ("right", "left"))
+    np.testing.assert_allclose(mom, total_m, rtol=0, atol=1e-9 * np.abs(total_m).max())
+    # the right foot is unloaded in its swing and carries everything in its single support
+    swing = ~g.stance_right & ~g.double_support
+    assert np.all(fr[swing] == 0.0) and np.all(np.isnan(loads.cop_x_m["right"][swing]))
+    single = g.stance_right & ~g.double_support
+    np.testing.assert_allclose(fr[single], total_f[single], rtol=1e-12)
+
+    leg = model_leg_with_load(body, gait, pct, fr, loads.cop_x_m["right"]).moments_nm_per_kg
+    a = analyze_gait(body, gait, t=pct / 100 * gait.cycle_time_s)
+    for joint in ("hip", "knee", "ankle"):
+        ref = -a.torque_nm[:, JOINTS.index(f"right_{joint}")] / body.total_mass_kg
+        np.testing.assert_allclose(leg[joint], ref, rtol=0, atol=1e-9 * np.abs(ref).max())
+
+
+def test_the_measured_feet_loads(trial):
+    """``trial_foot_loads``: the right foot's force is the plate's (its mid-stance vertical
+    peak per body weight, 1.06 here, and zero in swing), the left foot's is the right's half a
+    stride later (exactly, on a grid of whole percent), and the centre of pressure, where the
+    foot carries more than a tenth of the body weight, runs forward from under the ankle at
+    heel strike to the forefoot and lies between the heel and 8 cm ahead of the MTP5 marker,
+    the markers' own foot (heel and MTP5 markers at mid-stance: 5.3 cm behind and 12.4 cm
+    ahead of the ankle)."""
+    from orthosis_ros.core.moment_validation import trial_foot_loads
+
+    pct = np.arange(100.0)
+    loads = trial_foot_loads(trial, pct)
+    W = trial.body_mass_kg * 9.81
+    fr = loads.force_n["right"]
+    hs, _ = trial_events(trial)
+    plate = stride_average_of(trial, trial.load[:, 1], hs, pct)
+    on = plate > 20.0
+    # the plate's own samples (unfiltered) against the 6 Hz low-pass: within 3 % of the weight
+    assert np.abs(fr[on, 1] - plate[on]).max() < 0.03 * W
+    assert fr[:, 1].max() / W == pytest.approx(1.06, abs=0.02)
+    assert np.all(fr[70:95] == 0.0)
+    np.testing.assert_array_equal(loads.force_n["left"], np.roll(fr, -50, axis=0))
+    cop = loads.cop_ahead_of_ankle_m["right"]
+    loaded = fr[:, 1] > 0.1 * W
+    assert np.all(np.isfinite(cop[loaded]))
+    assert cop[loaded].min() > -0.053 and cop[loaded].max() < 0.124 + 0.08
+    assert abs(cop[3]) < 0.02 and cop[50] > 0.12
+
+
+def stride_average_of(trial, x, hs, pct):
+    from orthosis_ros.core.moment_validation import stride_average
+
+    return stride_average(trial.time_s, x, hs, pct)
