@@ -25,9 +25,14 @@ the rest is the load it infers); a top-down knee moment from the markers alone i
 (what a top-down model can reach with the measured motion); the model's whole-body vertical
 reaction in double support and its load split against the plate's; a probe with the model's
 stance foot riding the treadmill belt's measured acceleration; and the knee's figures as each
-fix of this stop is added.
+fix of this stop is added. Then the ground load the model infers on each foot against the
+plate's (the left foot's measured load is the right's half a stride later, the mirrored gait's
+own assumption): its RMS error per phase, and which part of it costs what, by Newton-Euler on the
+model's right leg with each part swapped for the measured one (force, centre of pressure, the
+split of a measured whole-body force by the model's quintic or by Ren, Jones & Howard's 2008
+smooth transition assumption).
 
-Writes docs/figures/lab_trial_moments.png.
+Writes docs/figures/lab_trial_moments.png and docs/figures/lab_trial_foot_loads.png.
 Run: ``.venv/bin/python benchmarks/validate_normal_gait.py [--no-figure]``.
 """
 
@@ -217,6 +222,30 @@ def fix_ledger(trial, published):
     return rows
 
 
+def ren_2008_right_foot(gait, pct, total_n):
+    """The right foot's part of a whole-body ground force ``total_n`` (N, 2) at ``pct`` by the
+    smooth transition assumption of Ren, Jones & Howard (2008, J Biomech 41:2750): over a
+    double support of duration T_ds from a heel strike at t0 the trailing foot carries the
+    vertical force the body had at t0 times ``exp(-(2 t / T_ds)^3)`` and the fore-aft force it
+    had times ``k1 exp(-(2 (t - T_ds / 3) / T_ds)^2) - 2 k2 t / T_ds`` (k1 = exp(4/9),
+    k2 = k1 exp(-16/9) / 2: 1 at heel strike, 0 at toe-off), t = time since t0; the leading
+    foot carries the rest. Single support: the stance foot carries it all."""
+    k1 = np.exp(4.0 / 9.0)
+    k2 = k1 * np.exp(-16.0 / 9.0) / 2.0
+    ev = gait.events
+    lo, hs, to = (100 * float(ev[k]) for k in ("left_toe_off", "left_heel_strike",
+                                               "right_toe_off"))
+    out = np.where(((pct > lo) & (pct < hs))[:, None], total_n, 0.0)
+    for t0, t1, right_trails in ((0.0, lo, False), (hs, to, True)):
+        m = (pct >= t0) & (pct <= t1)
+        x = (pct[m] - t0) / (t1 - t0)
+        at0 = np.array([np.interp(t0, pct, total_n[:, k]) for k in range(2)])
+        trail = np.stack([at0[0] * (k1 * np.exp(-(2 * (x - 1 / 3)) ** 2) - 2 * k2 * x),
+                          at0[1] * np.exp(-(2 * x) ** 3)], axis=1)
+        out[m] = trail if right_trails else total_n[m] - trail
+    return out
+
+
 def foot_load_localisation(body, gait, trial, published, pct):
     """Which part of the inferred right-foot load costs what: Newton-Euler on the model's right
     leg (``model_leg_with_load``) with each part of its load swapped for the measured one.
@@ -233,11 +262,13 @@ def foot_load_localisation(body, gait, trial, published, pct):
                                                 1.0 - g.rear_share),
                      np.where(g.stance_right, 1.0, 0.0))
     f_model, c_model = model.force_n["right"], model.cop_x_m["right"]
+    ren = ren_2008_right_foot(gait, pct, total_meas)
     cases = (("model's load (= the model)", f_model, c_model),
              ("measured force, model's CoP", meas.force_n["right"], c_model),
              ("model's force, measured CoP", f_model, cop_meas),
              ("model's split of measured total, meas. CoP", share[:, None] * total_meas,
               cop_meas),
+             ("Ren 2008 split of measured total, meas. CoP", ren, cop_meas),
              ("measured load", meas.force_n["right"], cop_meas))
     ref = {j: stride_average(trial.time_s, published[j], trial_events(trial)[0], pct)
            for j in ("hip", "knee", "ankle")}
@@ -459,7 +490,7 @@ def main() -> int:
     for label, out in foot_load_localisation(body, gait, trial, published, pct):
         print(f"     {label:44s}" + " ".join(
             f"{j} {r:5.2f} {100 * e:+5.0f}% [{' '.join(f'{x:5.2f}' for x in ph.values())}]"
-            for j, (r, e, ph) in out.items() if j in ("knee", "ankle")))
+            for j, (r, e, ph) in out.items()))
     print("   the knee as the fixes are added (r cycle, r single support, stance peak error):")
     for label, r, r_ss, e in fix_ledger(trial, published):
         print(f"     {label:52s} {r:6.2f} {r_ss:6.2f} {100 * e:+6.0f} %")

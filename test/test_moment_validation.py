@@ -12,7 +12,9 @@ correlation in the right single support (0.87, from 0.38) and not over the cycle
 +63 %): in double support the load it infers is wrong (its whole-body vertical reaction swings
 over 0.2-1.8 body weights), while our Newton-Euler on the model's own leg motion with the
 measured load gives knee r >= 0.96 in every phase (benchmarks/validate_normal_gait.py; README,
-"Validation against measured walking").
+"Validation against measured walking"). The load the model infers on each foot
+(``model_foot_loads``) is checked here against the whole-body wrench and, from the foot up,
+against the model's own torques; the benchmark plots it against the plate's.
 """
 
 from __future__ import annotations
@@ -148,11 +150,12 @@ def test_the_other_leg_mirrors_the_thighs_orientation(trial):
     assert abs(both["left"]) < abs(one_sided["left"])
 
 
-@pytest.mark.xfail(strict=True, reason="targets not met over the cycle: in double support the "
-                   "model infers the load from the whole body's motion, and the mirrored "
-                   "one-leg table's two legs disagree by 35 mm, which the body takes up in "
-                   "0.18 s (vertical reaction 0.2-1.8 body weights); knee r 0.54, stance peak "
-                   "+63 % (README, Validation)")
+@pytest.mark.xfail(strict=True, reason="targets not met over the cycle (knee r 0.54, stance "
+                   "peak +63 %): in double support the whole-body force the model infers is "
+                   "wrong (0.2-1.8 body weights, 8.6 at the synthesised toe's pivot jump; the "
+                   "mirrored table's legs disagree by 18-35 mm), and its quintic split of a "
+                   "right total still misses (0.77; Ren 2008's split of it: 0.87, +2 %) "
+                   "(README, Validation)")
 def test_issue_targets_on_the_trial(trial_comparison):
     knee = trial_comparison["model"]["knee"]
     assert knee.correlation >= 0.85
