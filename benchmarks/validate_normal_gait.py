@@ -485,8 +485,8 @@ def main() -> int:
           "weights) / CoP ahead of the ankle (cm, both > 0.1 BW)")
     print("  " + "".join(f"{k:>22s}" for k in spans))
     print("  " + "".join(f"{v[0]:8.2f} /{v[1]:5.2f} /{v[2]:5.1f}" for v in err.values()))
-    print("   which part of the right foot's inferred load costs what (Newton-Euler on the model's "
-          "leg; r cycle, stance peak error, [r per phase]):")
+    print("   which part of the right foot's inferred load costs what (Newton-Euler on the "
+          "model's leg; r cycle, stance peak error, [r per phase]):")
     for label, out in foot_load_localisation(body, gait, trial, published, pct):
         print(f"     {label:44s}" + " ".join(
             f"{j} {r:5.2f} {100 * e:+5.0f}% [{' '.join(f'{x:5.2f}' for x in ph.values())}]"
