@@ -46,6 +46,12 @@ import numpy as np
 
 from orthosis_ros.core.anthropometry import WINTER_2009, de_leva_body
 from orthosis_ros.core.dynamics import inverse_dynamics
+from orthosis_ros.core.foot_loads import (
+    model_foot_loads,
+    model_leg_with_load,
+    model_leg_with_measured_load,
+    trial_foot_loads,
+)
 from orthosis_ros.core.gait_import import check_gait, gait_from_table
 from orthosis_ros.core.kinematics import forward_kinematics
 from orthosis_ros.core.moment_validation import (
@@ -55,11 +61,7 @@ from orthosis_ros.core.moment_validation import (
     filtered_derivatives,
     load_lab_trial,
     load_published_trial_moments,
-    model_foot_loads,
-    model_leg_with_load,
-    model_leg_with_measured_load,
     stride_average,
-    trial_foot_loads,
     trial_events,
     trial_gait_table,
 )

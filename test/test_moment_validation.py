@@ -205,7 +205,7 @@ def test_model_leg_with_measured_load_matches_rnea(trial):
 
     from orthosis_ros.core.body import SEGMENTS
     from orthosis_ros.core.kinematics import forward_kinematics
-    from orthosis_ros.core.moment_validation import model_leg_with_measured_load
+    from orthosis_ros.core.foot_loads import model_leg_with_measured_load
     from orthosis_ros.core.rollover import evaluate_rollover
     from test_dynamics_pinocchio import OUT_OF_PLANE_INERTIA_KG_M2, planar_base_state
 
@@ -271,7 +271,7 @@ def test_the_models_leg_motion_carries_the_measured_moments(trial, trial_compari
     follows the published one in every phase (r >= 0.95: 1.00, 1.00, 0.96, 0.98), the model's
     own in single support and swing (0.87, 0.94; the double supports, 0.30 and 0.69, are the
     strict xfail's)."""
-    from orthosis_ros.core.moment_validation import model_leg_with_measured_load
+    from orthosis_ros.core.foot_loads import model_leg_with_measured_load
 
     body, gait = _body_and_gait(trial, **TABLE)
     knee = trial_comparison["model"]["knee"]
@@ -300,7 +300,7 @@ def test_the_feet_loads_the_model_infers_hold_its_torques(trial):
     from orthosis_ros.core.analysis import analyze_gait
     from orthosis_ros.core.dynamics import segment_inertia
     from orthosis_ros.core.kinematics import JOINTS, forward_kinematics
-    from orthosis_ros.core.moment_validation import model_foot_loads, model_leg_with_load
+    from orthosis_ros.core.foot_loads import model_foot_loads, model_leg_with_load
     from orthosis_ros.core.rollover import evaluate_rollover
 
     body, gait = _body_and_gait(trial, **TABLE)
@@ -341,7 +341,7 @@ def test_the_measured_feet_loads(trial):
     heel strike to the forefoot and lies between the heel and 8 cm ahead of the MTP5 marker,
     the markers' own foot (heel and MTP5 markers at mid-stance: 5.3 cm behind and 12.4 cm
     ahead of the ankle)."""
-    from orthosis_ros.core.moment_validation import trial_foot_loads
+    from orthosis_ros.core.foot_loads import trial_foot_loads
 
     pct = np.arange(100.0)
     loads = trial_foot_loads(trial, pct)
