@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from orthosis_ros.core.anthropometry import WINTER_2009, de_leva_body
-from orthosis_ros.core.dynamics import inverse_dynamics
+from orthosis_ros.core.dynamics import centres_of_pressure, inverse_dynamics
 from orthosis_ros.core.foot_loads import (
     model_foot_loads,
     model_leg_with_load,
@@ -248,6 +248,25 @@ def ren_2008_right_foot(gait, pct, total_n):
     return out
 
 
+def _ren_on_model(body, gait, pct):
+    """Probe: the right foot's load with Ren et al.'s split (:func:`ren_2008_right_foot`) of
+    the model's own whole-body force, at centres of pressure on the feet's patches placed as
+    the model places them for the same vertical shares (``centres_of_pressure``), as an
+    equivalent centre of pressure that keeps the whole-body moment (free moments included)."""
+    g, kin = _model_states(body, gait, pct / 100 * gait.cycle_time_s)
+    dyn = inverse_dynamics(body, kin, g.stance_right, g.double_support,
+                           rear_share=g.rear_share, foot_patches_x_m=g.foot_patches_x_m)
+    F, z = dyn.grf_n, dyn.zmp_from_grf_x_m
+    right = ren_2008_right_foot(gait, pct, F)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_right = np.clip(right[:, 1] / F[:, 1], 0.0, 1.0)
+    s = np.where(g.double_support, np.where(g.stance_right, s_right, 1.0 - s_right), 1.0)
+    cop = centres_of_pressure(s, z, g.foot_patches_x_m)
+    gap = np.where(g.double_support, cop[:, 1] - cop[:, 0], 0.0)
+    x_rear, x_front = z - (1.0 - s) * gap, z + s * gap
+    return right, np.where(g.stance_right, x_rear, x_front)
+
+
 def foot_load_localisation(body, gait, trial, published, pct):
     """Which part of the inferred right-foot load costs what: Newton-Euler on the model's right
     leg (``model_leg_with_load``) with each part of its load swapped for the measured one.
@@ -265,12 +284,14 @@ def foot_load_localisation(body, gait, trial, published, pct):
                      np.where(g.stance_right, 1.0, 0.0))
     f_model, c_model = model.force_n["right"], model.cop_x_m["right"]
     ren = ren_2008_right_foot(gait, pct, total_meas)
+    ren_model, ren_model_cop = _ren_on_model(body, gait, pct)
     cases = (("model's load (= the model)", f_model, c_model),
              ("measured force, model's CoP", meas.force_n["right"], c_model),
              ("model's force, measured CoP", f_model, cop_meas),
              ("model's split of measured total, meas. CoP", share[:, None] * total_meas,
               cop_meas),
              ("Ren 2008 split of measured total, meas. CoP", ren, cop_meas),
+             ("Ren 2008 split of the model's total and CoP", ren_model, ren_model_cop),
              ("measured load", meas.force_n["right"], cop_meas))
     ref = {j: stride_average(trial.time_s, published[j], trial_events(trial)[0], pct)
            for j in ("hip", "knee", "ankle")}
