@@ -502,6 +502,17 @@ def main() -> int:
           f"model's stance foot riding its "
           f"measured acceleration (14-40 %): knee r {r:.2f}, single support {r_ss:.2f}, peak "
           f"{100 * e:+.0f} %")
+    fine = np.linspace(0.0, 100.0, 401)
+    fm, fp = model_foot_loads(body, gait, fine), trial_foot_loads(trial, fine)
+    W = body.total_mass_kg * body.gravity_m_s2
+    tot_m = (fm.force_n["right"][:, 1] + fm.force_n["left"][:, 1]) / W
+    tot_p = (fp.force_n["right"][:, 1] + fp.force_n["left"][:, 1]) / W
+    ds1 = fine <= spans["double 1"][1]
+    print(f"   whole-body vertical force over the first double support (401-point grid): model "
+          f"{tot_m[ds1].min():.2f}..{tot_m[ds1].max():.2f} body weights (largest at "
+          f"{fine[ds1][np.argmax(tot_m[ds1])]:.2f} %; "
+          f"{tot_m[ds1][fine[ds1] <= 5.0].max():.2f} up to 5 %), the plates "
+          f"{tot_p[ds1].min():.2f}..{tot_p[ds1].max():.2f}")
     fl_model, fl_meas = model_foot_loads(body, gait, pct), trial_foot_loads(trial, pct)
     err = foot_load_phase_errors(fl_model, fl_meas, spans, body.total_mass_kg * body.gravity_m_s2)
     print("   right foot's load, model - measured, RMS per phase: vertical / fore-aft (body "

@@ -152,8 +152,9 @@ def test_the_other_leg_mirrors_the_thighs_orientation(trial):
 
 @pytest.mark.xfail(strict=True, reason="targets not met over the cycle (knee r 0.54, stance "
                    "peak +63 %): in double support the whole-body force the model infers is "
-                   "wrong (0.2-1.8 body weights, 8.6 at the synthesised toe's pivot jump; the "
-                   "mirrored table's legs disagree by 18-35 mm), and its quintic split of a "
+                   "wrong (to 1.8 body weights, -3.3..8.6 at the synthesised toe's pivot "
+                   "jump; the mirrored table's legs disagree by 18-35 mm), and its quintic "
+                   "split of a "
                    "right total still misses (0.77; Ren 2008's split of it: 0.87, +2 %) "
                    "(README, Validation)")
 def test_issue_targets_on_the_trial(trial_comparison):
