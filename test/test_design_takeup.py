@@ -412,3 +412,110 @@ def test_no_worker_is_left_after_the_node_process_ends(leased_domain, sig) -> No
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def test_takeup_cost_counts_ticks_with_and_without_takeup_work() -> None:
+    """:class:`TakeUpCost` by hand: 1 ms period; take-up work in the node's process from
+    t = 2.5 ms to the step ending at t = 3.1 ms; ticks start every 1 ms and last 0.2 ms, except
+    one long tick outside the window and a late start inside it."""
+    from orthosis_ros.ros.takeup import TakeUpCost
+
+    ms = 1e-3
+    c2 = TakeUpCost(1e-3)
+    c2.tick(0.0, 0.2 * ms)              # without (the first: no gap)
+    c2.tick(1.0 * ms, 2.3 * ms)         # without, 1.3 ms long: over one period
+    c2._busy_from = 2.5 * ms            # what busy() stores (its perf_counter) at 2.5 ms
+    c2.tick(2.4 * ms, 2.6 * ms)         # with: work running at its end
+    c2.stepped(3.0 * ms, 3.1 * ms)      # the step: 100 us on the control thread
+    c2.tick(3.8 * ms, 4.0 * ms)         # with: the step ended after the previous start
+    c2.tick(4.9 * ms, 5.0 * ms)         # without: the step ended before 3.8 ms
+    c2.tick(6.2 * ms, 6.4 * ms)         # without, a 1.3 ms gap
+    s = c2.summary()
+    assert (s["ticks_without"], s["ticks_with"]) == (4, 2)
+    assert (s["over_period_without"], s["over_period_with"]) == (1, 0)
+    # gaps: 1.0, 1.4 (with), 1.4 (with), 1.1, 1.3 ms; over 1 ms: 2 without, 2 with
+    assert (s["gap_over_period_without"], s["gap_over_period_with"]) == (2, 2)
+    assert s["steps"] == 1
+    assert s["step_us_max"] == pytest.approx(100.0, abs=1e-6)
+    assert s["gap_us_max_with"] == pytest.approx(1400.0, abs=1e-6)
+    assert s["tick_us_max_without"] == pytest.approx(1300.0, abs=1e-6)
+    assert "1 steps" in c2.line() and "0 of 2 with take-up work" in c2.line()
+
+
+def test_the_phase_estimate_controller_takes_up_a_design_off_the_control_thread(
+        rclpy_context, monkeypatch) -> None:
+    """With ``phase_source: estimate`` (the default bringup's, the wearer's EKF) the
+    dynamics node's phase controller took the design up on the control thread:
+    ``TimeScaledAssist.set_mechanism`` there ran the four-bar over its 4000-phase table
+    (13-17 ms of CPU, more than a period at 100 Hz). Now its columns come from the worker
+    process too: no four-bar analysis runs in the node's process at all during a take-up (any
+    thread; ``fb.analyze`` patched here, not in the worker), and after the swap the node's
+    commands equal a ``TimeScaledAssist`` built on the new design (its own ``set_mechanism``)
+    at the same phase and cadence."""
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray, String
+
+    from orthosis_ros.control.phase_assist import TimeScaledAssist
+    from orthosis_ros.core import fourbar as fb
+    from orthosis_ros.core.gait import evaluate_gait, load_gait
+    from orthosis_ros.core.kinematics import JOINTS
+    from orthosis_ros.nodes.dynamics_node import OUTPUT_LABELS, DynamicsNode
+    from orthosis_ros.ros.cdr import serialize_cdr
+    from orthosis_ros.ros.msg_conv import reference_msg
+
+    rate_hz = 100.0
+    node = DynamicsNode(parameter_overrides=[Parameter("rate_hz", value=rate_hz),
+                                             Parameter("phase_source", value="estimate")])
+    published = []
+    node.pub_out.publish = published.append
+    try:
+        assert node.phase_ctl is not None and node.takeup.worker == "process"
+        gait = load_gait(REPO / "config/gait_reduced.yaml")
+        mapping = yaml.safe_load((REPO / "config/mechanism_paper.yaml").read_text())
+        mapping["mounting_angle_deg"] = 37.0
+        new = fb.from_mapping(mapping)
+        old_ctl = node.phase_ctl
+        reference = TimeScaledAssist(node.ctl.body, gait, new, node._config(node.p))
+        i = OUTPUT_LABELS.index("pinion_right_nm")
+        probes = [int(f * rate_hz * 8.0) for f in (0.1, 0.4, 0.55, 0.9)]
+
+        def tick(k):
+            t = k / rate_hz
+            g = evaluate_gait(gait, t)
+            node._on_reference(serialize_cdr(reference_msg(JOINTS, t, g.q[0], g.qd[0],
+                                                           g.qdd[0])))
+            return np.array(deserialize_message(published[-1], Float64MultiArray).data[i:i + 2])
+
+        def expected(ctl, k):
+            phase = (k / rate_hz) / 8.0
+            return np.array(ctl.tick(phase, node.est_rate_hz)[8:10])
+
+        for k in probes:     # before: the start-up design
+            assert_allclose(tick(k), expected(old_ctl, k), rtol=1e-12)
+        calls = []
+        real = fb.analyze
+        monkeypatch.setattr(fb, "analyze", lambda *a, **kw: (
+            calls.append(threading.current_thread().name), real(*a, **kw))[1])
+        node._on_design_yaml(String(data=yaml.safe_dump(mapping)))
+        k = 0
+        while node.phase_ctl is old_ctl and k < 5000:
+            tick(k % int(8 * rate_hz))
+            k += 1
+            threading.Event().wait(0.002)
+        assert node.phase_ctl is not old_ctl, "not taken up"
+        assert calls == [], f"four-bar analysis in the node's process: {calls}"
+        monkeypatch.setattr(fb, "analyze", real)
+        for k in probes:     # after: the new design, as its own set_mechanism gives it
+            assert_allclose(tick(k), expected(reference, k), rtol=1e-12)
+        assert not np.allclose(expected(reference, probes[1]), expected(old_ctl, probes[1]))
+        assert node.takeup.cost.steps == 1 and node.takeup.cost.ticks[1] >= 1
+        # a design that does not assemble is refused (on the phase table too); no change
+        mapping["mounting_angle_deg"] = 60.0
+        swapped = node.phase_ctl
+        node._on_design_yaml(String(data=yaml.safe_dump(mapping)))
+        assert _wait(lambda: not node.takeup.busy)
+        tick(0)
+        assert node.phase_ctl is swapped and node.takeup.swapped == 1
+    finally:
+        node.destroy_node()

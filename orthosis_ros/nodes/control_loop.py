@@ -304,7 +304,8 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         self.takeup = DesignTakeUp(
             build_pinion_columns, "control_loop", inputs=knee_inputs(controller.table),
             finish=lambda d, c: (controller.prepared_for(d, *c),
-                                 with_pinion_columns(drive.table, c), d), warm=mech)
+                                 with_pinion_columns(drive.table, c), d), warm=mech,
+            period_s=1.0 / rate)
         try:
             self._make_interface()
         except RuntimeError as exc:  # the observer process did not come up
@@ -416,6 +417,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
     def _stop_takeup(self) -> None:
         if self.takeup is not None:
             self.takeup.shutdown()
+            self.get_logger().info(self.takeup.cost.line())
             self.takeup = None
 
     def destroy_node(self):
@@ -437,6 +439,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         sys.setswitchinterval(self.p["loop"]["switch_interval_s"])
         timer, loop, lock = self.timer, self.loop, self.lock
         stop, timing = self.stop_flag, self.timing
+        takeup_tick = self.takeup.cost.tick  # the take-up's share of the ticks (ros/takeup.py)
         perf, wall = time.perf_counter, time.time_ns
         size = timing.shape[0]
         timer.start()
@@ -446,6 +449,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
             stamp = wall()
             with lock:
                 ran = loop.step(stamp, late, skipped, t_start)
+            takeup_tick(t_start, perf())
             if ran:
                 i = self.n_timed % size
                 timing[i] = (late, loop.tick_to_command_s, perf() - t_start,
@@ -465,6 +469,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
                 "observations_decimated": ring.decimated if ring else 0,
                 "observations_before_observer": getattr(ring, "skipped", 0) if ring else 0,
                 "observer": self.observer_state(),
+                "takeup": self.takeup.cost.summary() if self.takeup is not None else None,
                 "safety_events": list(loop.log) if loop else []}
 
     def _write_stats(self) -> None:
@@ -492,10 +497,12 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
 
     def _swap_design(self) -> None:
         """Swap a built design in between two ticks (the loop's lock), both the controller's
-        and the driver's transmission at once; log a refusal. Called by the publish timer."""
-        done = self.takeup.poll() if self.takeup is not None else None
-        if done is None or self.loop is None:
-            return
+        and the driver's transmission at once; log a refusal. Called by the publish timer;
+        timed by ``takeup.step`` (one attribute read unless a build is ready)."""
+        if self.takeup is not None and self.loop is not None:
+            self.takeup.step(self._apply_design)
+
+    def _apply_design(self, done) -> None:
         if done.error is not None:
             self.get_logger().error(f"{done.label} refused: {done.error}")
             return
@@ -504,8 +511,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
             self.loop.controller.apply_mechanism(prepared)
             self.loop.drive.table = table
             self.mechanism = design
-        self.get_logger().info(f"took up mechanism from {done.label} (built in "
-                               f"{done.build_s * 1e3:.0f} ms on {done.build_thread})")
+        self.get_logger().info(f"took up mechanism from {done.label} ({done.timing()})")
 
     def _on_design_yaml(self, msg: String) -> None:
         if self.loop is None:

@@ -27,9 +27,11 @@ class DriverDesignTakeUp:
         return with_pinion_columns(self.table, columns), design
 
     def _swap_design(self) -> None:
-        done = self.takeup.poll() if self.takeup is not None else None
-        if done is None:
-            return
+        if self.takeup is not None:  # one attribute read unless a build is ready
+            self.takeup.step(self._apply_design)
+
+    def _apply_design(self, done) -> None:
+        """On the control thread, at a tick boundary (timed by ``takeup.step``)."""
         if done.error is not None:
             self.get_logger().error(f"{DESIGN_TOPIC} refused: {done.error}")
             return
@@ -44,3 +46,9 @@ class DriverDesignTakeUp:
             self.takeup.submit(fb.from_mapping(yaml.safe_load(msg.data)))
         except (ValueError, yaml.YAMLError) as exc:
             self.get_logger().error(f"{DESIGN_TOPIC} refused: {exc}")
+
+    def _stop_takeup(self) -> None:
+        """Stop the worker and log what the take-up cost this node's control path."""
+        if self.takeup is not None:
+            self.takeup.shutdown()
+            self.get_logger().info(self.takeup.cost.line())

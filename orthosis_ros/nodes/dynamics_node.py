@@ -22,6 +22,7 @@ to assist at all is the safety monitor's call (``min_phase_confidence``).
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 
@@ -48,7 +49,8 @@ from ..ros.params import ParamSpec, config_path, declare_all
 from ..ros.graph import add_connections_service
 from ..ros.node_help import exit_for_help
 from ..ros.spin import run_node
-from ..ros.takeup import DesignTakeUp, build_pinion_columns, knee_inputs
+from ..ros.takeup import (DesignTakeUp, build_pinion_column_sets, build_pinion_columns,
+                          knee_inputs)
 
 OUTPUT_LABELS = ("t_cycle_s", "ff_right_nm", "ff_left_nm", "cmd_right_nm", "cmd_left_nm",
                  "pinion_right_nm", "pinion_left_nm", "knee_power_right_w", "knee_power_left_w",
@@ -99,9 +101,15 @@ class DynamicsNode(Node):
         # a published design is built in a worker process (started here, at configure, with
         # the table's knee columns), finished on the take-up thread, swapped in at a tick
         # (ros/takeup.py)
-        self.takeup = DesignTakeUp(build_pinion_columns, "dynamics",
-                                   inputs=knee_inputs(self.ctl.table),
-                                   finish=self._finish_design, warm=mech)
+        # with the phase-estimate controller, its phase table's columns too (in the same
+        # worker: never on the control thread, where they took 13-17 ms of CPU)
+        inputs, build = knee_inputs(self.ctl.table), build_pinion_columns
+        if self.phase_ctl is not None:
+            inputs, build = (inputs, phase_knee_inputs(self.phase_ctl)), \
+                build_pinion_column_sets
+        self.takeup = DesignTakeUp(build, "dynamics", inputs=inputs,
+                                   finish=self._finish_design, warm=mech,
+                                   period_s=1.0 / self.p["rate_hz"])
         # callbacks of this node never overlap, so this is between ticks too; it takes a
         # design up when no reference comes (one attribute read otherwise)
         self.create_timer(0.1, self._swap_design)
@@ -205,25 +213,31 @@ class DynamicsNode(Node):
         self.takeup.submit(design, label)
 
     def _swap_design(self) -> None:
-        done = self.takeup.poll()
-        if done is None:
-            return
+        self.takeup.step(self._apply_design)  # one attribute read unless a build is ready
+
+    def _apply_design(self, done) -> None:
+        """On the control thread, at a tick boundary: plain assignments (timed by
+        ``takeup.step`` into ``takeup.cost``), or the refusal logged."""
         if done.error is not None:
             self.get_logger().error(f"{done.label} refused: {done.error}")
             return
-        prepared, phase_design = done.built
+        prepared, phase_ctl = done.built
         self.ctl.apply_mechanism(prepared)
-        if phase_design is not None:
-            self.phase_ctl.set_mechanism(phase_design)
+        if phase_ctl is not None:
+            phase_ctl.config = self.ctl.config  # a parameter set since the finish
+            self.phase_ctl = phase_ctl
         self.get_logger().info(f"took up mechanism from {done.label} ({done.timing()})")
 
     def _finish_design(self, design: fb.FourBarDesign, columns):
         """On the take-up thread, after the worker process built ``design``'s pinion columns
-        (refused there if it does not assemble over the gait): the controller's tables, and
-        the design again when the phase-estimate controller must take it up too (its swap is
-        cheap)."""
-        prepared = self.ctl.prepared_for(design, *columns)
-        return prepared, (design if self.phase_ctl is not None else None)
+        (refused there if it does not assemble over the gait): the controller's tables, and,
+        with the phase-estimate controller, a copy of it on the new design, built here (the
+        swap assigns it)."""
+        if self.phase_ctl is None:
+            return self.ctl.prepared_for(design, *columns), None
+        clock, phase = columns
+        return (self.ctl.prepared_for(design, *clock),
+                phase_controller_with(self.phase_ctl, design, phase))
 
     def _on_design_yaml(self, msg: String) -> None:
         try:
@@ -233,11 +247,13 @@ class DynamicsNode(Node):
 
     def destroy_node(self) -> None:
         self.takeup.shutdown()
+        self.get_logger().info(self.takeup.cost.line())
         super().destroy_node()
 
     def _on_reference(self, data: bytes) -> None:
         """``gait/reference``, serialized. ``compute_us`` times the controller's tick from the
         decoded phase time to the command (decoding and publishing are the callback's rest)."""
+        t_in = time.perf_counter()
         try:
             f = reference_fields(data)
         except ValueError as exc:
@@ -265,6 +281,38 @@ class DynamicsNode(Node):
         self.last_output = (t_cycle, ff_r, ff_l, tau_r, tau_l, pin_r, pin_l, pw_r, pw_l, el_r,
                             el_l, compute_us, 1.0 if enabled else 0.0)
         self.pub_out.publish(self.out_writer.write(self.last_output))
+        self.takeup.cost.tick(t_in, time.perf_counter())  # the take-up's share of the ticks
+
+
+def phase_knee_inputs(ctl: TimeScaledAssist):
+    """What the phase-estimate controller's pinion columns depend on, as
+    :func:`orthosis_ros.ros.takeup.knee_inputs` for a clock table: the knees' angle, rate,
+    acceleration and required torque at the nominal cadence, (n, 2) each, over its phase
+    table (the inputs ``TimeScaledAssist.set_mechanism`` gives ``pinion_columns``)."""
+    from ..core.reference import KNEE_INDEX
+
+    tb, r, cols = ctl.table, ctl.nominal_rate_hz, list(KNEE_INDEX)
+    return (np.ascontiguousarray(tb.q[:, cols]),
+            np.ascontiguousarray((tb.dq_dphase * r)[:, cols]),
+            np.ascontiguousarray((tb.d2q_dphase2 * r * r)[:, cols]),
+            np.ascontiguousarray(ctl.reference.knee_torque(tb.phase, r)))
+
+
+def phase_controller_with(ctl: TimeScaledAssist, design: fb.FourBarDesign, columns):
+    """A copy of ``ctl`` on ``design``, from its pinion columns over the phase table (a
+    worker's :func:`phase_knee_inputs` build): the state ``TimeScaledAssist.set_mechanism``
+    sets (the design, the ratio rows as plain floats, built in blocks), the rest shared. Built
+    off the control thread; the tick reads the copy once the node has swapped it in.
+    (``TimeScaledAssist`` has no prepare/apply split of its own yet, as the clock
+    controller's ``prepared_for``/``apply_mechanism``: this sets what its
+    ``set_mechanism`` sets.)"""
+    ratio = columns[0]
+    rows: list = []
+    for i in range(0, ratio.shape[0], 500):
+        rows.extend(ratio[i:i + 500].tolist())
+    new = copy.copy(ctl)
+    new.mechanism, new._ratio, new._n = design, rows, ctl.table.n
+    return new
 
 
 def device_torque_line(ctl: AssistController) -> str:

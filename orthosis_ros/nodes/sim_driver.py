@@ -277,7 +277,7 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
         # built in a worker process from the table's knee columns (ros/takeup.py)
         self.takeup = DesignTakeUp(build_pinion_columns, "sim_driver",
                                    inputs=knee_inputs(self.table), finish=self.finish_design,
-                                   warm=self.mechanism)
+                                   warm=self.mechanism, period_s=1.0 / p["rate_hz"])
         # callbacks of this node never overlap, so this is between ticks too; it takes a
         # design up when no reference comes (one attribute read otherwise)
         self.subs_timer = self.create_timer(0.1, self._swap_design)
@@ -355,15 +355,13 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
         self.wearer_pubs, self.wearer = [], None
         self.subs, self.plant = [], None
         self.destroy_timer(self.subs_timer)
-        if self.takeup is not None:
-            self.takeup.shutdown()
-            self.takeup = None
+        self._stop_takeup()
+        self.takeup = None
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: State) -> TransitionCallbackReturn:
         self.active = False
-        if self.takeup is not None:
-            self.takeup.shutdown()
+        self._stop_takeup()
         return TransitionCallbackReturn.SUCCESS
 
     # writer identity -----------------------------------------------------------------------
@@ -449,6 +447,7 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
         except ValueError as exc:
             self.get_logger().error(f"gait/reference refused: {exc}", throttle_duration_sec=1.0)
             return
+        t_in = time.perf_counter()
         s_ns = f.stamp_sec * 1_000_000_000 + f.stamp_nanosec
         if self.last_ref_ns is not None and s_ns <= self.last_ref_ns:
             # not a new tick (a repeat or an older stamp): never a second plant step
@@ -466,6 +465,7 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
             self._advance(f.t_cycle_s, stamp)
         else:
             self.pending = (f.t_cycle_s, stamp, s_ns, time.monotonic())
+        self.takeup.cost.tick(t_in, time.perf_counter())  # the take-up's share of the ticks
 
     def _on_heartbeat(self, msg: DiagnosticStatus) -> None:
         now = time.monotonic()

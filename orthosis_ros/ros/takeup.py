@@ -19,15 +19,23 @@ input. On a worker *thread* it still shares the node process's interpreter lock 
 * :meth:`DesignTakeUp.submit` (from the subscription callback) hands the design over and
   returns at once; a newer design supersedes one still waiting (the latest wins);
 * the worker builds (``build(inputs, design)``, a module-level function:
-  :func:`build_pinion_columns`) and sends the result back as numpy arrays (272 kB at 1 kHz,
-  unpickled in tens of microseconds, ``benchmarks/bench_takeup.py``); a ``ValueError`` there
-  refuses the design with its message;
+  :func:`build_pinion_columns`) and sends the result back pickled, as bytes (numpy arrays,
+  272 kB at 1 kHz); the take-up thread unpickles it (tens of microseconds, timed:
+  :attr:`TakeUpResult.unpickle_s`); a ``ValueError`` there refuses the design with its
+  message;
 * on the node's take-up thread, ``finish(design, built)`` makes what the swap assigns (the rows
   of plain floats, in blocks, with the cyclic collector paused and the new rows frozen out of
   its passes, see :class:`_GcPaused`);
 * the old design keeps running meanwhile; :meth:`DesignTakeUp.poll`, called at the start of
   the control callback (a tick boundary), returns the finished build, which the node then swaps
   in with plain assignments; a refused design comes back as its message, and nothing changes.
+  :meth:`DesignTakeUp.step` does both and times them.
+
+What the take-up costs the control path, apart from the machine's own stalls, is counted in
+:class:`TakeUpCost` (``DesignTakeUp.cost``): the control thread's time per take-up step (poll
+and swap), its largest over the run, the node-side hand-off (unpickle, finish), and, per tick
+(the node calls :meth:`TakeUpCost.tick`), the ticks over one period with take-up work in the
+node's process since the previous tick against those without.
 
 ``worker="thread"`` (or ``$ORTHOSIS_TAKEUP_WORKER=thread``, the benchmark's "before") builds
 on the take-up thread instead, as before: the only choice for a build that cannot be pickled
@@ -54,10 +62,11 @@ import numpy as np
 
 from ..core.reference import KNEE_INDEX
 from . import takeup_worker
-from .takeup_worker import NOT_ASSEMBLED, build_pinion_columns
+from .takeup_worker import NOT_ASSEMBLED, build_pinion_column_sets, build_pinion_columns
 
-__all__ = ["SWITCH_INTERVAL_S", "WORKER_ENV", "WORKERS", "TakeUpResult", "DesignTakeUp",
-           "knee_inputs", "build_pinion_columns", "with_pinion_columns", "start_worker_pool",
+__all__ = ["SWITCH_INTERVAL_S", "WORKER_ENV", "WORKERS", "TakeUpResult", "TakeUpCost",
+           "DesignTakeUp",
+           "knee_inputs", "build_pinion_columns", "build_pinion_column_sets", "with_pinion_columns", "start_worker_pool",
            "NOT_ASSEMBLED"]
 
 T = TypeVar("T")
@@ -101,7 +110,8 @@ class TakeUpResult(Generic[T]):
 
     ``build_thread`` says where it was built (``process <pid>`` or the thread's name),
     ``build_s`` the build's time there, ``handoff_s`` from the worker's end to the result in
-    the node [s] (0 on a thread), ``finish_s`` the node-side finish [s]."""
+    the node [s] (0 on a thread), ``unpickle_s`` the result's ``pickle.loads`` on the take-up
+    thread [s] (0 on a thread), ``finish_s`` the node-side finish [s]."""
 
     label: str
     built: Optional[T] = None
@@ -109,14 +119,130 @@ class TakeUpResult(Generic[T]):
     build_thread: str = ""
     build_s: float = 0.0
     handoff_s: float = 0.0
+    unpickle_s: float = 0.0
     finish_s: float = 0.0
 
     def timing(self) -> str:
         """One phrase for the node's log line: where and how long."""
         text = f"built in {self.build_s * 1e3:.0f} ms on {self.build_thread}"
         if self.build_thread.startswith("process"):
-            text += f", handed over in {self.handoff_s * 1e3:.1f} ms"
+            text += (f", handed over in {self.handoff_s * 1e3:.1f} ms (unpickled in "
+                     f"{self.unpickle_s * 1e6:.0f} us)")
         return text + f", finished in {self.finish_s * 1e3:.1f} ms"
+
+
+class TakeUpCost:
+    """What a node's take-up costs its control path, counted apart from the machine's stalls.
+
+    Written by :class:`DesignTakeUp` (the node-side work) and by the node's control thread
+    (:meth:`tick`, once per tick; about a microsecond). Take-up work *in the node's process*
+    is the part that can delay a tick: from the moment the take-up thread has the worker's
+    result (unpickling it, the finish, both on the take-up thread and sharing the node's
+    interpreter lock; with a thread worker, from the build's start) to the end of the control
+    thread's step (:meth:`DesignTakeUp.step`: poll and swap). A tick counts as *with take-up*
+    when such work ran at any time from the previous tick's start to its own end.
+
+    Attributes
+    ----------
+    period_s : float
+        The control period [s] (inf: none given, nothing is over it).
+    steps : int
+        Take-up steps on the control thread (a poll that returned a build or a refusal).
+    step_s_max, step_s_total : float
+        The largest and the summed control-thread time of a step [s] (the swap's assignments
+        and the node's log line).
+    unpickle_s_max, finish_s_max : float
+        The largest ``pickle.loads`` of a worker's result and the largest finish, on the
+        take-up thread [s].
+    ticks, over_period, gap_over_period : list of int
+        ``[without, with]`` take-up work: ticks, ticks that ran longer than one period (start
+        to end on the control thread), and ticks that started more than one period after the
+        previous tick's start.
+    tick_s_max, gap_s_max : list of float
+        ``[without, with]``: the longest tick and the longest start-to-start gap [s].
+    """
+
+    def __init__(self, period_s: Optional[float] = None) -> None:
+        self.period_s = float("inf") if period_s is None else float(period_s)
+        self.steps = 0
+        self.step_s_max = self.step_s_total = 0.0
+        self.unpickle_s_max = self.finish_s_max = 0.0
+        self.ticks = [0, 0]
+        self.over_period = [0, 0]
+        self.gap_over_period = [0, 0]
+        self.tick_s_max = [0.0, 0.0]
+        self.gap_s_max = [0.0, 0.0]
+        self._busy_from: Optional[float] = None   # take-up work running or awaiting its step
+        self._busy_until = float("-inf")          # the end of the last step (perf_counter)
+        self._prev: Optional[float] = None
+
+    def busy(self) -> None:
+        """Node-side take-up work starts now (the take-up thread; one store)."""
+        if self._busy_from is None:
+            self._busy_from = time.perf_counter()
+
+    def stepped(self, t0_s: float, t1_s: float) -> None:
+        """A control-thread step ran from ``t0_s`` to ``t1_s`` (``time.perf_counter``)."""
+        d = t1_s - t0_s
+        self.steps += 1
+        self.step_s_total += d
+        if d > self.step_s_max:
+            self.step_s_max = d
+        self._busy_until = t1_s
+        self._busy_from = None
+
+    def handed_over(self, unpickle_s: float, finish_s: float) -> None:
+        """The take-up thread's part of one design [s]."""
+        self.unpickle_s_max = max(self.unpickle_s_max, unpickle_s)
+        self.finish_s_max = max(self.finish_s_max, finish_s)
+
+    def tick(self, t0_s: float, t1_s: float) -> None:
+        """One control tick ran from ``t0_s`` to ``t1_s`` (``time.perf_counter``, which on
+        Linux is the monotonic clock): counted with or without take-up work (see the class)."""
+        prev = self._prev
+        self._prev = t0_s
+        if prev is None:
+            prev = t0_s
+        i = 1 if (self._busy_from is not None or self._busy_until >= prev) else 0
+        self.ticks[i] += 1
+        d = t1_s - t0_s
+        g = t0_s - prev
+        if d > self.tick_s_max[i]:
+            self.tick_s_max[i] = d
+        if g > self.gap_s_max[i]:
+            self.gap_s_max[i] = g
+        if d > self.period_s:
+            self.over_period[i] += 1
+        if g > self.period_s:
+            self.gap_over_period[i] += 1
+
+    def summary(self) -> dict:
+        """The figures as plain numbers (a node's stats); times in microseconds."""
+        us = 1e6
+        return {"period_us": self.period_s * us, "steps": self.steps,
+                "step_us_max": self.step_s_max * us, "step_us_total": self.step_s_total * us,
+                "unpickle_us_max": self.unpickle_s_max * us,
+                "finish_us_max": self.finish_s_max * us,
+                "ticks_without": self.ticks[0], "ticks_with": self.ticks[1],
+                "over_period_without": self.over_period[0],
+                "over_period_with": self.over_period[1],
+                "gap_over_period_without": self.gap_over_period[0],
+                "gap_over_period_with": self.gap_over_period[1],
+                "tick_us_max_without": self.tick_s_max[0] * us,
+                "tick_us_max_with": self.tick_s_max[1] * us,
+                "gap_us_max_without": self.gap_s_max[0] * us,
+                "gap_us_max_with": self.gap_s_max[1] * us}
+
+    def line(self) -> str:
+        """One log line (``take-up cost: ...``; benchmarks/bench_takeup.py reads it)."""
+        s = self.summary()
+        return ("take-up cost: {steps} steps, control thread {step_us_max:.0f} us at most "
+                "(period {period_us:.0f} us), unpickle {unpickle_us_max:.0f} us, finish "
+                "{finish_us_max:.0f} us at most; ticks over one period: {over_period_with} of "
+                "{ticks_with} with take-up work, {over_period_without} of {ticks_without} "
+                "without; gaps over one period: {gap_over_period_with} with, "
+                "{gap_over_period_without} without; longest gap {gap_us_max_with:.0f} us "
+                "with, {gap_us_max_without:.0f} us without").format(**s)
 
 
 class _FastSwitch:
@@ -223,11 +349,14 @@ class DesignTakeUp(Generic[T]):
     warm : optional
         A design (the node's start-up one) the worker process builds once at construction,
         so that the first take-up does not pay its start-up (:func:`start_worker_pool`).
+    period_s : float, optional
+        The node's control period [s], for :attr:`cost` (:class:`TakeUpCost`).
     """
 
     def __init__(self, build: Callable, name: str = "design", *, inputs: Any = _UNSET,
                  finish: Optional[Callable[[Any, Any], T]] = None,
-                 worker: Optional[str] = None, warm: Any = _UNSET) -> None:
+                 worker: Optional[str] = None, warm: Any = _UNSET,
+                 period_s: Optional[float] = None) -> None:
         if worker is None:
             worker = (os.environ.get(WORKER_ENV) or "process") if inputs is not _UNSET \
                 else "thread"
@@ -251,6 +380,7 @@ class DesignTakeUp(Generic[T]):
         self.submitted = 0
         self.swapped = 0
         self.restarts = 0
+        self.cost = TakeUpCost(period_s)
         self._procs: Optional[ProcessPoolExecutor] = None
         if worker == "process":
             self._procs = start_worker_pool(name, build, inputs, warm)
@@ -263,10 +393,10 @@ class DesignTakeUp(Generic[T]):
             return None
         return self._procs.submit(takeup_worker.describe).result(timeout_s)
 
-    def _in_process(self, design: Any) -> tuple[Any, float, float, str]:
+    def _in_process(self, design: Any) -> tuple[Any, float, float, float, str]:
         procs = self._procs
         try:
-            built, t0, t1, pid = procs.submit(takeup_worker.build, design).result()
+            blob, t0, t1, pid = procs.submit(takeup_worker.build, design).result()
         except BrokenProcessPool as exc:
             # the worker died (killed, out of memory): this design is refused, the next one
             # gets a new worker; the control path never waited for either
@@ -276,16 +406,21 @@ class DesignTakeUp(Generic[T]):
             procs.shutdown(wait=False, cancel_futures=True)
             raise ValueError(f"the take-up worker process ended ({exc}); a new one was "
                              "started") from None
-        return built, t1 - t0, time.monotonic() - t1, f"process {pid}"
+        handoff_s = time.monotonic() - t1
+        self.cost.busy()  # from here on the node's process works on it, until the swap
+        u0 = time.perf_counter()
+        built = pickle.loads(blob)
+        return built, t1 - t0, handoff_s, time.perf_counter() - u0, f"process {pid}"
 
     def _work(self, design: Any, label: str) -> TakeUpResult[T]:
         thread = threading.current_thread().name
         t0 = time.perf_counter()
-        build_s = handoff_s = 0.0
+        build_s = handoff_s = unpickle_s = 0.0
         try:
             if self._procs is not None:   # waits without the interpreter lock
-                built, build_s, handoff_s, thread = self._in_process(design)
+                built, build_s, handoff_s, unpickle_s, thread = self._in_process(design)
             else:
+                self.cost.busy()          # the build itself shares the node's interpreter
                 with _FastSwitch():
                     built = (self._build(design) if self._inputs is _UNSET
                              else self._build(self._inputs, design))
@@ -298,9 +433,10 @@ class DesignTakeUp(Generic[T]):
         except ValueError as exc:
             return TakeUpResult(label, error=str(exc), build_thread=thread,
                                 build_s=build_s or time.perf_counter() - t0,
-                                handoff_s=handoff_s)
+                                handoff_s=handoff_s, unpickle_s=unpickle_s)
+        self.cost.handed_over(unpickle_s, finish_s)
         return TakeUpResult(label, built=built, build_thread=thread, build_s=build_s,
-                            handoff_s=handoff_s, finish_s=finish_s)
+                            handoff_s=handoff_s, unpickle_s=unpickle_s, finish_s=finish_s)
 
     def _run(self, design: Any, label: str) -> None:
         """On the take-up thread: build, publish the result, start the design that waited.
@@ -317,6 +453,7 @@ class DesignTakeUp(Generic[T]):
             result = TakeUpResult(label, error=f"{type(exc).__name__}: {exc}",
                                   build_thread=threading.current_thread().name)
         with self._lock:
+            self.cost.busy()   # a refusal too waits for the control thread's step
             self._done = result
             self._running = None
             if self._waiting is not None and not self._closed:
@@ -343,6 +480,19 @@ class DesignTakeUp(Generic[T]):
             done, self._done = self._done, None
         if done is not None and done.built is not None:
             self.swapped += 1
+        return done
+
+    def step(self, swap: Callable[[TakeUpResult[T]], None]) -> Optional[TakeUpResult[T]]:
+        """At a tick boundary, on the control thread: :meth:`poll`, and ``swap(result)`` for
+        a finished build or a refusal (the node's assignments and its log line), timed into
+        :attr:`cost`. One attribute read when nothing is ready."""
+        if self._done is None:
+            return None
+        t0 = time.perf_counter()
+        done = self.poll()
+        if done is not None:
+            swap(done)
+        self.cost.stepped(t0, time.perf_counter())
         return done
 
     @property

@@ -29,7 +29,7 @@ import threading
 import time
 
 __all__ = ["WORKER_NICE", "NOT_ASSEMBLED", "start", "build", "describe",
-           "build_pinion_columns"]
+           "build_pinion_columns", "build_pinion_column_sets"]
 
 #: niceness the worker adds to the node's: none. Under ``orthosis bringup`` the node processes
 #: are ``SCHED_FIFO``, and a time-shared worker runs only on CPU they leave, whatever its
@@ -91,11 +91,14 @@ def start(name: str, build_ref: str, inputs_blob: bytes, parent_pid: int) -> Non
 
 
 def build(design):
-    """One build on the worker: ``(built, t_start, t_end, pid)``, the times from
-    ``time.monotonic`` (one clock for every process of the machine). A ``ValueError`` (the
-    design refused) goes back to the node as it is."""
+    """One build on the worker: ``(pickled built, t_start, t_end, pid)``, the times from
+    ``time.monotonic`` (one clock for every process of the machine). The result goes back as
+    bytes so that the node unpickles it where it can time it (its take-up thread, not the
+    pool's result thread). A ``ValueError`` (the design refused) goes back to the node as it
+    is."""
     t0 = time.monotonic()
-    out = _STATE["build"](_STATE["inputs"], design)
+    out = pickle.dumps(_STATE["build"](_STATE["inputs"], design),
+                       protocol=pickle.HIGHEST_PROTOCOL)
     return out, t0, time.monotonic(), os.getpid()
 
 
@@ -125,6 +128,13 @@ def build_pinion_columns(inputs, design):
     if not valid.all():
         raise ValueError(NOT_ASSEMBLED)
     return ratio, speed, valid
+
+
+def build_pinion_column_sets(inputs, design):
+    """:func:`build_pinion_columns` for each of several input sets (a node with two tables:
+    the dynamics node's clock table and its phase-estimate controller's phase table), a tuple
+    of their results in the same order; refused if the four-bar does not assemble on any."""
+    return tuple(build_pinion_columns(x, design) for x in inputs)
 
 
 def describe() -> dict:
