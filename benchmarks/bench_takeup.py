@@ -1,7 +1,21 @@
 """Benchmark: how long the control path stalls while a running bringup takes up a new design.
 
 Run: ``source scripts/env.sh; .venv/bin/python benchmarks/bench_takeup.py [--rates 100 500
-1000] [--modes multi loop] [--workers thread process] [--optimize]``.
+1000] [--modes multi loop] [--workers thread process] [--optimize]``, or
+``... bench_takeup.py --interleaved N [--cases loop:100 loop:500 loop:1000 multi:100
+multi:500]`` for the comparison below.
+
+``--interleaved N``: per case (mode:rate), N pairs of runs, one with no design published and
+one with the four designs (the process worker), alternating (without, with, without, ...), so
+that both see the same load over the same minutes. Printed per case: the tick-gap
+distributions of the runs without and with designs pooled (quantiles, largest, the share over
+one period) and the gaps inside the take-up windows alone, each with a two-sample
+Kolmogorov-Smirnov and a one-sided Mann-Whitney test against the runs without (the gaps are
+serially correlated, so the p values are indicative; the quantiles are the figures), and
+what the nodes' own counters (``take-up cost`` lines, :class:`orthosis_ros.ros.takeup.
+TakeUpCost`) say the take-up cost their control threads: the largest control-thread step,
+unpickle and finish, and the ticks over one period with take-up work in the node's process
+against those without.
 
 Per rate and mode, bringups (``orthosis bringup --record``, its own process) one after the
 other in the same conditions: the reference, with no design published, then one take-up run
@@ -117,6 +131,143 @@ def handoff_figures(rates) -> list[str]:
     return out
 
 
+def _costs(r) -> list[dict]:
+    """The nodes' ``take-up cost:`` lines (one per node process), parsed."""
+    import re
+
+    out = []
+    pat = re.compile(
+        r"\[(?P<node>[\w./]+)\]:? take-up cost: (?P<steps>\d+) steps, control path held "
+        r"(?P<step>\d+) us at most \(period (?P<period>\d+) us; step CPU (?P<stepc>\d+) us\), unpickle (?P<unp>\d+) us "
+        r"\((?P<unpc>\d+) us CPU\), finish (?P<fin>\d+) us \((?P<finc>\d+) us CPU\) at most; "
+        r"ticks over one period: (?P<ow>\d+) of (?P<tw>\d+) with take-up work, (?P<oo>\d+) "
+        r"of (?P<to>\d+) without; ticks more than one period late: (?P<gw>\d+) with, "
+        r"(?P<go>\d+) without; longest gap (?P<lw>\d+) us with, (?P<lo>\d+) us without")
+    for line in (r.stderr + r.stdout).splitlines():
+        m = pat.search(line)
+        if m:
+            d = m.groupdict()
+            out.append({k: (v if k == "node" else int(v)) for k, v in d.items()})
+    return out
+
+
+def _gaps(a, source: str, skip: int) -> tuple[np.ndarray, np.ndarray]:
+    """All the gaps between consecutive control ticks of a run [s] (the first ``skip`` ticks
+    left out) and whether each one's later tick is inside a take-up window."""
+    t = a.stamps_ns if source == "stamp" else a.command_ns
+    keep = t >= 0
+    keep[:skip] = False
+    t, w = t[keep], a.in_takeup[keep]
+    order = np.argsort(t, kind="stable")
+    t, w = t[order], w[order]
+    return np.diff(t) * 1e-9, w[1:]
+
+
+QUANTILES = (0.5, 0.9, 0.99, 0.999)
+
+
+def _dist(g: np.ndarray, period: float) -> str:
+    if g.size == 0:
+        return "no gaps"
+    q = np.quantile(g, QUANTILES) / period
+    return (f"n {g.size}, p50/p90/p99/p99.9 {q[0]:.3f}/{q[1]:.3f}/{q[2]:.2f}/{q[3]:.2f}, "
+            f"largest {g.max() / period:.1f} periods, over one period {np.mean(g > period * 1.5):.4f}"
+            f" (>1.5 periods)")
+
+
+def interleaved(cases, pairs: int) -> None:
+    """See the module: runs without and with designs alternating, per case."""
+    from scipy import stats
+
+    _, published = lt.design_mappings()
+    designs = [m for _, m, _ in published]
+    table = []
+    for case in cases:
+        mode, rate = case.split(":")
+        rate = float(rate)
+        period = 1.0 / rate
+        source = "command" if mode == "multi" else "stamp"
+        tmp = Path(tempfile.mkdtemp(prefix="bench_takeup_"))
+        pooled = {"without": [], "with": [], "inside": []}
+        costs, events, loads = [], {"without": [], "with": []}, []
+        for k in range(pairs):
+            for label, pub in (("without", []), ("with", designs)):
+                try:
+                    r, a, l0, l1 = _one(tmp / f"{label}{k}", rate, mode, pub, worker="process")
+                except AssertionError as exc:
+                    print(f"{case} {label} {k}: {exc}", flush=True)
+                    continue
+                loads += [l0, l1]
+                g, w = _gaps(a, source, int(rate))
+                pooled[label].append(g)
+                if label == "with":
+                    pooled["inside"].append(g[w])
+                    costs += _costs(r)
+                events[label].append(_events(r))
+                print(f"{case} {label} run {k}: load {l0:.1f}->{l1:.1f}, {_dist(g, period)}; "
+                      f"events {_events(r)}; designs on "
+                      f"{sorted(set(np.unique(a.design_index).tolist()) - {-1})}", flush=True)
+        g0, g1, gi = (np.concatenate(pooled[x]) if pooled[x] else np.array([])
+                      for x in ("without", "with", "inside"))
+        print(f"\n{case}: load {min(loads, default=float('nan')):.1f}-"
+              f"{max(loads, default=float('nan')):.1f}")
+        print(f"  without designs: {_dist(g0, period)}")
+        print(f"  with designs:    {_dist(g1, period)}")
+        print(f"  in the take-up windows: {_dist(gi, period)}")
+        tests = {}
+        for name, g in (("with", g1), ("inside", gi)):
+            if g.size and g0.size:
+                ks = stats.ks_2samp(g, g0)
+                mw = stats.mannwhitneyu(g, g0, alternative="greater")
+                tests[name] = (ks.statistic, ks.pvalue, mw.pvalue)
+                print(f"  {name} against without: KS D {ks.statistic:.3f} (p {ks.pvalue:.2g}), "
+                      f"Mann-Whitney 'longer' p {mw.pvalue:.2g}")
+        for name in ("without", "with"):  # the run-to-run floor of the same test
+            runs = pooled[name]
+            if len(runs) >= 2:
+                ks = stats.ks_2samp(runs[0], runs[1])
+                tests[f"{name} vs {name}"] = (ks.statistic, ks.pvalue, float("nan"))
+                print(f"  two runs {name} designs against each other: KS D "
+                      f"{ks.statistic:.3f} (p {ks.pvalue:.2g})")
+        for c in costs:
+            print(f"  node {c['node']}: {c['steps']} steps, control path held at most "
+                  f"{c['step']} us = {c['step'] / c['period']:.3f} periods (step CPU "
+                  f"{c['stepc']} us), unpickle "
+                  f"{c['unp']} us ({c['unpc']} us CPU), finish {c['fin']} us ({c['finc']} us "
+                  f"CPU); ticks over one period {c['ow']}/{c['tw']} with take-up work, "
+                  f"{c['oo']}/{c['to']} without; ticks more than one period late "
+                  f"{c['gw']}/{c['tw']} with, {c['go']}/{c['to']} without; longest gap "
+                  f"{c['lw'] / c['period']:.1f} periods with, {c['lo'] / c['period']:.1f} "
+                  "without")
+        table.append((case, loads, g0, g1, gi, tests, costs, events))
+    print("\n| case | load | gaps without designs p50/p99/largest (periods) | with designs | "
+          "in take-up windows | KS D (p), with / inside against without | control path held by a step, "
+          "largest (periods) | ticks over one period, with take-up work / without | ticks "
+          "over one period late, with / without | safety events without; with |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+
+    def q(g):
+        if not g.size:
+            return "-"
+        a, b = np.quantile(g, [0.5, 0.99]) / period
+        return f"{a:.2f} / {b:.2f} / {g.max() / period:.1f}"
+
+    for case, loads, g0, g1, gi, tests, costs, events in table:
+        period = 1.0 / float(case.split(":")[1])
+        t = " / ".join(f"{tests[n][0]:.3f} ({tests[n][1]:.2g})" for n in ("with", "inside")
+                       if n in tests)
+        if "without vs without" in tests:
+            t += f"; two runs without: {tests['without vs without'][0]:.3f}"
+        step = max((c["step"] / c["period"] for c in costs), default=float("nan"))
+        over = (f"{sum(c['ow'] for c in costs)}/{sum(c['tw'] for c in costs)} / "
+                f"{sum(c['oo'] for c in costs)}/{sum(c['to'] for c in costs)}")
+        late = (f"{sum(c['gw'] for c in costs)}/{sum(c['tw'] for c in costs)} / "
+                f"{sum(c['go'] for c in costs)}/{sum(c['to'] for c in costs)}")
+        print(f"| {case} | {min(loads, default=0):.1f}-{max(loads, default=0):.1f} | {q(g0)} | "
+              f"{q(g1)} | {q(gi)} | {t} | {step:.3f} | {over} | {late} | "
+              f"{', '.join(events['without'])}; {', '.join(events['with'])} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 500.0, 1000.0])
@@ -124,7 +275,15 @@ def main() -> None:
     ap.add_argument("--workers", nargs="+", default=["thread", "process"],
                     help="take-up workers to compare (before: thread, after: process)")
     ap.add_argument("--optimize", action="store_true")
+    ap.add_argument("--interleaved", type=int, default=0, metavar="N",
+                    help="N pairs of runs without and with designs per case, alternating")
+    ap.add_argument("--cases", nargs="+",
+                    default=["loop:100", "loop:500", "loop:1000", "multi:100", "multi:500"],
+                    help="mode:rate cases of --interleaved")
     args = ap.parse_args()
+    if args.interleaved:
+        interleaved(args.cases, args.interleaved)
+        return
     _, published = lt.design_mappings()
     designs = [m for _, m, _ in published]
     rows = []

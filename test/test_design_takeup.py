@@ -433,13 +433,19 @@ def test_takeup_cost_counts_ticks_with_and_without_takeup_work() -> None:
     s = c2.summary()
     assert (s["ticks_without"], s["ticks_with"]) == (4, 2)
     assert (s["over_period_without"], s["over_period_with"]) == (1, 0)
-    # gaps: 1.0, 1.4 (with), 1.4 (with), 1.1, 1.3 ms; over 1 ms: 2 without, 2 with
-    assert (s["gap_over_period_without"], s["gap_over_period_with"]) == (2, 2)
-    assert s["steps"] == 1
+    # gaps: 1.0, 1.4 (with), 1.4 (with), 1.1, 1.3 ms: none over 2 periods (a period missed)
+    assert (s["stalls_without"], s["stalls_with"]) == (0, 0)
+    c2.tick(8.3 * ms, 8.4 * ms)         # without, 2.1 ms after the last start: a stall
+    c2.stepped(8.5 * ms, 9.0 * ms, held_s=20e-6)   # a swap under the lock: 20 us held
+    c2.tick(10.6 * ms, 10.7 * ms)       # with (the step ended after 8.3 ms), a stall
+    s = c2.summary()
+    assert (s["stalls_without"], s["stalls_with"]) == (1, 1)
+    assert (s["ticks_without"], s["ticks_with"]) == (5, 3)
+    assert s["steps"] == 2 and s["step_us_total"] == pytest.approx(120.0, abs=1e-6)
     assert s["step_us_max"] == pytest.approx(100.0, abs=1e-6)
-    assert s["gap_us_max_with"] == pytest.approx(1400.0, abs=1e-6)
+    assert s["gap_us_max_with"] == pytest.approx(2300.0, abs=1e-6)
     assert s["tick_us_max_without"] == pytest.approx(1300.0, abs=1e-6)
-    assert "1 steps" in c2.line() and "0 of 2 with take-up work" in c2.line()
+    assert "2 steps" in c2.line() and "0 of 3 with take-up work" in c2.line()
 
 
 def test_the_phase_estimate_controller_takes_up_a_design_off_the_control_thread(

@@ -502,16 +502,21 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         if self.takeup is not None and self.loop is not None:
             self.takeup.step(self._apply_design)
 
-    def _apply_design(self, done) -> None:
+    def _apply_design(self, done) -> float:
+        """The swap (publish timer, main thread); returns how long it held the loop's lock
+        [s]: the only part of it the loop thread can wait on."""
         if done.error is not None:
             self.get_logger().error(f"{done.label} refused: {done.error}")
-            return
+            return 0.0
         prepared, table, design = done.built
         with self.lock:
+            t0 = time.perf_counter()
             self.loop.controller.apply_mechanism(prepared)
             self.loop.drive.table = table
             self.mechanism = design
+            held = time.perf_counter() - t0
         self.get_logger().info(f"took up mechanism from {done.label} ({done.timing()})")
+        return held
 
     def _on_design_yaml(self, msg: String) -> None:
         if self.loop is None:

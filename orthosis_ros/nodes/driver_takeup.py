@@ -48,7 +48,13 @@ class DriverDesignTakeUp:
             self.get_logger().error(f"{DESIGN_TOPIC} refused: {exc}")
 
     def _stop_takeup(self) -> None:
-        """Stop the worker and log what the take-up cost this node's control path."""
-        if self.takeup is not None:
+        """Stop the worker and log what the take-up cost this node's control path (once)."""
+        if self.takeup is not None and not self.takeup.closed:
             self.takeup.shutdown()
             self.get_logger().info(self.takeup.cost.line())
+
+    def destroy_node(self):
+        """The node's end without a lifecycle shutdown (Ctrl-C, ``run_node``): the worker
+        stopped here too, not only by its parent's exit."""
+        self._stop_takeup()
+        return super().destroy_node()

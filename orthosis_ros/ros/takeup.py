@@ -147,17 +147,25 @@ class TakeUpCost:
     period_s : float
         The control period [s] (inf: none given, nothing is over it).
     steps : int
-        Take-up steps on the control thread (a poll that returned a build or a refusal).
+        Take-up steps (a poll that returned a build or a refusal, and its swap).
     step_s_max, step_s_total : float
-        The largest and the summed control-thread time of a step [s] (the swap's assignments
-        and the node's log line).
+        The largest and the summed time a step held the control path [s]: on the control
+        thread, the whole step (the swap's assignments and the node's log line); for a swap
+        from another thread under the control thread's lock (the control loop), the time the
+        lock was held (``swap`` returns it, :meth:`DesignTakeUp.step`).
+    step_cpu_s_max : float
+        The largest CPU time of a whole step on its thread [s] (log line included): a wall
+        time far above it is the thread waiting (descheduled, or for the interpreter lock).
     unpickle_s_max, finish_s_max : float
         The largest ``pickle.loads`` of a worker's result and the largest finish, on the
-        take-up thread [s].
-    ticks, over_period, gap_over_period : list of int
+        take-up thread, wall time [s] (it includes waits for the interpreter lock).
+    unpickle_cpu_s_max, finish_cpu_s_max : float
+        The same in the take-up thread's CPU time [s]: about the time it held the lock.
+    ticks, over_period, stalls : list of int
         ``[without, with]`` take-up work: ticks, ticks that ran longer than one period (start
-        to end on the control thread), and ticks that started more than one period after the
-        previous tick's start.
+        to end on the control thread), and ticks that started more than one period after
+        they were due (more than two periods after the previous tick's start: a period
+        missed).
     tick_s_max, gap_s_max : list of float
         ``[without, with]``: the longest tick and the longest start-to-start gap [s].
     """
@@ -165,11 +173,12 @@ class TakeUpCost:
     def __init__(self, period_s: Optional[float] = None) -> None:
         self.period_s = float("inf") if period_s is None else float(period_s)
         self.steps = 0
-        self.step_s_max = self.step_s_total = 0.0
+        self.step_s_max = self.step_s_total = self.step_cpu_s_max = 0.0
         self.unpickle_s_max = self.finish_s_max = 0.0
+        self.unpickle_cpu_s_max = self.finish_cpu_s_max = 0.0
         self.ticks = [0, 0]
         self.over_period = [0, 0]
-        self.gap_over_period = [0, 0]
+        self.stalls = [0, 0]
         self.tick_s_max = [0.0, 0.0]
         self.gap_s_max = [0.0, 0.0]
         self._busy_from: Optional[float] = None   # take-up work running or awaiting its step
@@ -181,9 +190,12 @@ class TakeUpCost:
         if self._busy_from is None:
             self._busy_from = time.perf_counter()
 
-    def stepped(self, t0_s: float, t1_s: float) -> None:
-        """A control-thread step ran from ``t0_s`` to ``t1_s`` (``time.perf_counter``)."""
-        d = t1_s - t0_s
+    def stepped(self, t0_s: float, t1_s: float, held_s: Optional[float] = None,
+                cpu_s: float = 0.0) -> None:
+        """A step ran from ``t0_s`` to ``t1_s`` (``time.perf_counter``), held the control
+        path ``held_s`` [s] (default: all of it) and used ``cpu_s`` of its thread's CPU."""
+        self.step_cpu_s_max = max(self.step_cpu_s_max, cpu_s)
+        d = t1_s - t0_s if held_s is None else held_s
         self.steps += 1
         self.step_s_total += d
         if d > self.step_s_max:
@@ -191,10 +203,13 @@ class TakeUpCost:
         self._busy_until = t1_s
         self._busy_from = None
 
-    def handed_over(self, unpickle_s: float, finish_s: float) -> None:
-        """The take-up thread's part of one design [s]."""
+    def handed_over(self, unpickle_s: float, finish_s: float, unpickle_cpu_s: float,
+                    finish_cpu_s: float) -> None:
+        """The take-up thread's part of one design, wall and CPU time [s]."""
         self.unpickle_s_max = max(self.unpickle_s_max, unpickle_s)
         self.finish_s_max = max(self.finish_s_max, finish_s)
+        self.unpickle_cpu_s_max = max(self.unpickle_cpu_s_max, unpickle_cpu_s)
+        self.finish_cpu_s_max = max(self.finish_cpu_s_max, finish_cpu_s)
 
     def tick(self, t0_s: float, t1_s: float) -> None:
         """One control tick ran from ``t0_s`` to ``t1_s`` (``time.perf_counter``, which on
@@ -213,21 +228,23 @@ class TakeUpCost:
             self.gap_s_max[i] = g
         if d > self.period_s:
             self.over_period[i] += 1
-        if g > self.period_s:
-            self.gap_over_period[i] += 1
+        if g > 2.0 * self.period_s:
+            self.stalls[i] += 1
 
     def summary(self) -> dict:
         """The figures as plain numbers (a node's stats); times in microseconds."""
         us = 1e6
         return {"period_us": self.period_s * us, "steps": self.steps,
                 "step_us_max": self.step_s_max * us, "step_us_total": self.step_s_total * us,
+                "step_cpu_us_max": self.step_cpu_s_max * us,
                 "unpickle_us_max": self.unpickle_s_max * us,
                 "finish_us_max": self.finish_s_max * us,
+                "unpickle_cpu_us_max": self.unpickle_cpu_s_max * us,
+                "finish_cpu_us_max": self.finish_cpu_s_max * us,
                 "ticks_without": self.ticks[0], "ticks_with": self.ticks[1],
                 "over_period_without": self.over_period[0],
                 "over_period_with": self.over_period[1],
-                "gap_over_period_without": self.gap_over_period[0],
-                "gap_over_period_with": self.gap_over_period[1],
+                "stalls_without": self.stalls[0], "stalls_with": self.stalls[1],
                 "tick_us_max_without": self.tick_s_max[0] * us,
                 "tick_us_max_with": self.tick_s_max[1] * us,
                 "gap_us_max_without": self.gap_s_max[0] * us,
@@ -236,13 +253,14 @@ class TakeUpCost:
     def line(self) -> str:
         """One log line (``take-up cost: ...``; benchmarks/bench_takeup.py reads it)."""
         s = self.summary()
-        return ("take-up cost: {steps} steps, control thread {step_us_max:.0f} us at most "
-                "(period {period_us:.0f} us), unpickle {unpickle_us_max:.0f} us, finish "
-                "{finish_us_max:.0f} us at most; ticks over one period: {over_period_with} of "
-                "{ticks_with} with take-up work, {over_period_without} of {ticks_without} "
-                "without; gaps over one period: {gap_over_period_with} with, "
-                "{gap_over_period_without} without; longest gap {gap_us_max_with:.0f} us "
-                "with, {gap_us_max_without:.0f} us without").format(**s)
+        return ("take-up cost: {steps} steps, control path held {step_us_max:.0f} us at most "
+                "(period {period_us:.0f} us; step CPU {step_cpu_us_max:.0f} us), unpickle {unpickle_us_max:.0f} us "
+                "({unpickle_cpu_us_max:.0f} us CPU), finish {finish_us_max:.0f} us "
+                "({finish_cpu_us_max:.0f} us CPU) at most; ticks over one period: "
+                "{over_period_with} of {ticks_with} with take-up work, {over_period_without} "
+                "of {ticks_without} without; ticks more than one period late: {stalls_with} "
+                "with, {stalls_without} without; longest gap {gap_us_max_with:.0f} us with, "
+                "{gap_us_max_without:.0f} us without").format(**s)
 
 
 class _FastSwitch:
@@ -381,6 +399,7 @@ class DesignTakeUp(Generic[T]):
         self.swapped = 0
         self.restarts = 0
         self.cost = TakeUpCost(period_s)
+        self._unpickle_cpu_s = 0.0
         self._procs: Optional[ProcessPoolExecutor] = None
         if worker == "process":
             self._procs = start_worker_pool(name, build, inputs, warm)
@@ -408,8 +427,9 @@ class DesignTakeUp(Generic[T]):
                              "started") from None
         handoff_s = time.monotonic() - t1
         self.cost.busy()  # from here on the node's process works on it, until the swap
-        u0 = time.perf_counter()
+        u0, c0 = time.perf_counter(), time.thread_time()
         built = pickle.loads(blob)
+        self._unpickle_cpu_s = time.thread_time() - c0
         return built, t1 - t0, handoff_s, time.perf_counter() - u0, f"process {pid}"
 
     def _work(self, design: Any, label: str) -> TakeUpResult[T]:
@@ -425,16 +445,16 @@ class DesignTakeUp(Generic[T]):
                     built = (self._build(design) if self._inputs is _UNSET
                              else self._build(self._inputs, design))
                 build_s = time.perf_counter() - t0
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.thread_time()
             if self._finish is not None:
                 with _FastSwitch(), _GcPaused():
                     built = self._finish(design, built)
-            finish_s = time.perf_counter() - t1
+            finish_s, finish_cpu_s = time.perf_counter() - t1, time.thread_time() - c1
         except ValueError as exc:
             return TakeUpResult(label, error=str(exc), build_thread=thread,
                                 build_s=build_s or time.perf_counter() - t0,
                                 handoff_s=handoff_s, unpickle_s=unpickle_s)
-        self.cost.handed_over(unpickle_s, finish_s)
+        self.cost.handed_over(unpickle_s, finish_s, self._unpickle_cpu_s, finish_cpu_s)
         return TakeUpResult(label, built=built, build_thread=thread, build_s=build_s,
                             handoff_s=handoff_s, unpickle_s=unpickle_s, finish_s=finish_s)
 
@@ -482,18 +502,25 @@ class DesignTakeUp(Generic[T]):
             self.swapped += 1
         return done
 
-    def step(self, swap: Callable[[TakeUpResult[T]], None]) -> Optional[TakeUpResult[T]]:
-        """At a tick boundary, on the control thread: :meth:`poll`, and ``swap(result)`` for
-        a finished build or a refusal (the node's assignments and its log line), timed into
-        :attr:`cost`. One attribute read when nothing is ready."""
+    def step(self, swap: Callable[[TakeUpResult[T]], Optional[float]]
+             ) -> Optional[TakeUpResult[T]]:
+        """At a tick boundary: :meth:`poll`, and ``swap(result)`` for a finished build or a
+        refusal (the node's assignments and its log line), timed into :attr:`cost`. On the
+        control thread the whole step holds the control path; a swap from another thread
+        under the control thread's lock returns the seconds it held the lock. One attribute
+        read when nothing is ready."""
         if self._done is None:
             return None
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         done = self.poll()
-        if done is not None:
-            swap(done)
-        self.cost.stepped(t0, time.perf_counter())
+        held = swap(done) if done is not None else None
+        self.cost.stepped(t0, time.perf_counter(), held, time.thread_time() - c0)
         return done
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`shutdown` has been called."""
+        return self._closed
 
     @property
     def busy(self) -> bool:
