@@ -274,3 +274,36 @@ def test_knee_model_takes_a_rollover_gait():
     assert front.any() and all(labels[k] == (False, False) for k in np.flatnonzero(front))
     _, _, _, required = rows(10, np.full(2, 0.3), np.zeros(2))
     np.testing.assert_array_equal(required, table.knee_torque_nm[10])
+
+
+@pytest.mark.parametrize("offset_nm", [0.0, 60.0])
+@pytest.mark.parametrize("seed", range(6))
+def test_quantiles_are_numpys_of_the_same_residuals(seed, offset_nm):
+    """The histogram's one-pass quantiles against numpy's of the residuals the observer
+    returned (``inverted_cdf``: the smallest value whose share of the samples is at least p),
+    rounded up to their 0.25 N m bin's upper edge (the last bin holds everything to and above
+    1000 N m), at p = 0 and p = 1 too, unsorted and repeated p, on random residual paths: a
+    free rotor under random external torques of several scales (some beyond the histogram's
+    range), with or without a steady 60 N m on top (no residual then falls in the first bin),
+    and, now and then, a step with one knee not judged (double support: NaN, not counted)."""
+    rng = np.random.default_rng(seed)
+    dt, inertia = 0.01, 0.3
+    obs = [(True, True)]
+    res = TorqueResidual(lambda k, q, qd: (np.eye(2) * inertia, np.zeros(2), obs[0]),
+                         rng.uniform(20.0, 80.0))
+    scale = rng.choice([0.2, 3.0, 40.0, 700.0])
+    qd = np.zeros(2)
+    got = []
+    for n in range(int(rng.integers(1, 3000))):
+        obs[0] = (True, bool(rng.random() > 0.1)) if rng.random() < 0.2 else (True, True)
+        res.begin(n, np.zeros(2), qd, np.zeros(2))
+        qd = qd + (offset_nm + rng.normal(0.0, scale, 2)) * dt / inertia
+        got += [abs(x) for x in res.end(qd, dt) if not math.isnan(x)]
+    got = np.array(got)
+    assert res.n == got.size > 0
+    ps = [0.999, 0.0, 0.5, 1.0, 0.9, 0.5, 0.01, 0.99]
+    ref = np.quantile(got, ps, method="inverted_cdf")
+    edge = np.minimum(np.floor(ref / res.BIN_NM) + 1, res.N_BINS) * res.BIN_NM
+    assert res.quantiles(ps) == pytest.approx(edge.tolist(), abs=1e-12)
+    assert res.quantiles([1.0]) == [min(math.floor(got.max() / res.BIN_NM) + 1,
+                                        res.N_BINS) * res.BIN_NM]

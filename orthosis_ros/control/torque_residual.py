@@ -106,7 +106,9 @@ class TorqueResidual:
         return out
 
     def quantiles(self, ps=(0.5, 0.99, 0.999)) -> list[float]:
-        """Quantiles of ``|r|`` (N m, the bins' upper edges) over every judged knee-step."""
+        """Quantiles of ``|r|`` (N m, the bins' upper edges) over every judged knee-step: for
+        each p in [0, 1], the upper edge of the bin of the smallest ``|r|`` with at least a
+        share p of the samples at or below it (numpy's ``inverted_cdf``, binned)."""
         if not self.n:
             return [math.nan] * len(ps)
         # one pass over the bins for every quantile, in increasing order (a pass per quantile
@@ -114,9 +116,7 @@ class TorqueResidual:
         order = sorted(range(len(ps)), key=lambda j: ps[j])
         out = [math.nan] * len(ps)
         acc, j = 0, 0
-        while j < len(order) and ps[order[j]] <= 0.0:  # reached at the first bin
-            out[order[j]] = self.BIN_NM
-            j += 1
+        # p = 0 is reached at the first bin that holds a sample (the smallest |r|), as any p
         for i, h in enumerate(self.hist):
             if not h:
                 continue
