@@ -14,7 +14,6 @@ the simulated parts come in from the shell.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, Callable, NamedTuple
 
 import numpy as np
@@ -23,7 +22,7 @@ from numpy.typing import NDArray
 from ..core.body import BodyModel
 from ..core.gait import GaitSpec, evaluate_gait
 from ..core.knee_dynamics import MeasuredKneeDynamics
-from ..core.reference import KNEE_INDEX, ReferenceTable, pinion_columns
+from ..core.reference import KNEE_INDEX, ReferenceTable
 from .driver_guard import DriverGuard, GuardConfig, GuardMode
 
 __all__ = ["Measurement", "Drive", "guard_config", "knee_model", "STALE_REASONS"]
@@ -133,17 +132,6 @@ class Drive:
         """The encoders' knee rates (the sensors' faults on them, when they have any)."""
         rate = getattr(self.sensors, "read_rate", None)
         return np.array(qd, dtype=float) if rate is None else rate(qd)
-
-    def table_for(self, mechanism) -> ReferenceTable:
-        """The drive's table with the transmission of ``mechanism`` (a four-bar design); only
-        the pinion columns change. ValueError if it does not assemble over the whole cycle."""
-        tb = self.table
-        ratio, speed, valid = pinion_columns(mechanism, tb.q, tb.qd, tb.qdd, tb.knee_torque_nm)
-        table = dataclasses.replace(tb, dknee_dpinion=ratio, pinion_speed_rad_s=speed,
-                                    valid=valid)
-        if not table.valid.all():
-            raise ValueError("the four-bar does not assemble over the whole gait cycle")
-        return table
 
     def command(self, knee_torque_nm, now_s: float) -> None:
         """A knee torque command (2,) N m at ``now_s`` (monotonic s), to the guard."""
