@@ -113,6 +113,30 @@ def test_worker_builds_the_latest_and_refuses_with_a_reason() -> None:
         t.shutdown()
 
 
+def test_what_a_swap_replaced_is_freed_and_logged_on_the_takeup_thread() -> None:
+    """``defer`` from the control thread: the old rows (lists, directly or in a tuple) are
+    emptied, and the log line called, on the take-up thread, after a running build; the
+    caller returns at once. After shutdown it is done in the caller."""
+    release = threading.Event()
+    t = DesignTakeUp(lambda d: release.wait(10) and d, "unit")
+    try:
+        rows = [[float(i)] * 8 for i in range(2000)]
+        table = [[1.0, 2.0]] * 3
+        logged = []
+        t.submit("a")                                       # the take-up thread is busy
+        t.defer(lambda: logged.append(threading.current_thread().name), ("m", rows), table)
+        assert rows and logged == []                        # nothing done in the caller
+        release.set()
+        assert _wait(lambda: logged == ["unit-takeup_0"])
+        assert rows == [] and table == []
+    finally:
+        release.set()
+        t.shutdown()
+    late = [[0.0]]
+    t.defer(lambda: logged.append(threading.current_thread().name), late)
+    assert late == [] and logged[-1] == threading.current_thread().name
+
+
 def test_a_build_quicker_than_the_submit_returns_does_not_hang_the_caller() -> None:
     """A design built (or refused) before ``submit`` has returned must not block it.
 
@@ -233,6 +257,7 @@ def test_dynamics_node_keeps_ticking_while_the_design_builds(rclpy_context,
             return r
 
         node.takeup.poll = polled
+        old_rows = node.ctl._rows
         node._on_design_yaml(String(data=yaml.safe_dump(mapping)))
         # the build is held: the control path answers every tick with the old design
         during = [tick() for _ in range(50)]
@@ -246,6 +271,8 @@ def test_dynamics_node_keeps_ticking_while_the_design_builds(rclpy_context,
                 break
             threading.Event().wait(0.002)
         assert_allclose(got, pinion(new), rtol=1e-9)  # swapped at a tick, whole
+        # the old rows were freed on the take-up thread, not in the swap
+        assert _wait(lambda: old_rows == []) and len(node.ctl._rows) == int(8 * rate_hz)
         assert built_on and built_on[0] is not threading.main_thread()
         # built in the worker process, not in this one
         assert results[0].build_thread == f"process {node.takeup.worker_info()['pid']}"

@@ -205,9 +205,13 @@ class AssistController:
                                     valid=valid)
         return mechanism, table, self._rows_of(table)
 
-    def apply_mechanism(self, prepared: tuple) -> None:
-        """Swap in a :meth:`prepare_mechanism` result (three assignments: call between ticks)."""
+    def apply_mechanism(self, prepared: tuple) -> tuple:
+        """Swap in a :meth:`prepare_mechanism` result (three assignments: call between ticks);
+        returns what it replaced, in the same form, for the caller to free where it costs no
+        tick (the old rows: 8 000 lists at 1 kHz, 0.6 ms to free)."""
+        old = self.mechanism, self.table, self._rows
         self.mechanism, self.table, self._rows = prepared
+        return old
 
     def set_mechanism(self, mechanism: fb.FourBarDesign) -> None:
         """Take up a new four-bar design (only the pinion columns are recomputed)."""

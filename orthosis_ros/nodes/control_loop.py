@@ -24,10 +24,12 @@ matched at that call is neither serialised nor published (the heartbeat's sequen
 counts every evaluation); a subscriber gets every row from the call after it matched.
 ``/diagnostics`` also carries an ``orthosis/control_loop`` status (ticks, missed periods,
 overrun faults, dropped observations) every ``safety_monitor.diagnostics_period_s``, and
-``~/loop_stats`` (std_srvs/Trigger) returns them as JSON. A design published on
+``~/loop_stats`` (std_srvs/Trigger) returns them as JSON, with what design take-ups cost the
+loop's ticks (``takeup``: :class:`orthosis_ros.ros.takeup.TakeUpCost`). A design published on
 ``mechanism_design`` is built on a worker
 (:mod:`orthosis_ros.ros.takeup`) and swapped into the controller and the drive between two ticks
-by the publish timer; one that does not assemble is refused and logged, the old one kept.
+by the publish timer (:mod:`orthosis_ros.nodes.loop_takeup`); one that does not assemble is
+refused and logged, the old one kept.
 
 Differences from the node graph, all from having no topics inside: the loop's clock is the
 wall clock's deadlines, not an rcl timer (missed deadlines are skipped and counted; a wake-up
@@ -59,7 +61,6 @@ from functools import partial
 
 import numpy as np
 import rclpy
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from std_msgs.msg import Bool, String
@@ -85,6 +86,7 @@ from ..sim.plant import KneePlant, MotorConfig, winding_step
 from ..sim.sensors import SensorFaults
 from . import dynamics_node, gait_phase, safety_monitor, sim_driver
 from .loop_observation import LoopObservation, TickPublisher, reference_cdr
+from .loop_takeup import LoopDesignTakeUp
 from .observer_link import ObserverLink
 
 __all__ = ["ControlLoopNode", "PARTS", "SHARED", "LOOP_SPECS", "SPECS", "UNSUPPORTED",
@@ -191,7 +193,7 @@ def loop_parameters(sections: dict[str, dict]) -> dict:
     return out
 
 
-class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
+class ControlLoopNode(LoopDesignTakeUp, LoopObservation, ObserverLink, LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__("control_loop", **kwargs)
         flat = declare_all(self, SPECS, self._cross_check)
@@ -414,12 +416,6 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         self._stop_observer()
         return TransitionCallbackReturn.SUCCESS
 
-    def _stop_takeup(self) -> None:
-        if self.takeup is not None:
-            self.takeup.shutdown()
-            self.get_logger().info(self.takeup.cost.line())
-            self.takeup = None
-
     def destroy_node(self):
         self._stop_thread()
         self._stop_observer()
@@ -494,37 +490,6 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
     def _on_stats(self, _req, res):
         res.success, res.message = True, json.dumps(self.stats())
         return res
-
-    def _swap_design(self) -> None:
-        """Swap a built design in between two ticks (the loop's lock), both the controller's
-        and the driver's transmission at once; log a refusal. Called by the publish timer;
-        timed by ``takeup.step`` (one attribute read unless a build is ready)."""
-        if self.takeup is not None and self.loop is not None:
-            self.takeup.step(self._apply_design)
-
-    def _apply_design(self, done) -> float:
-        """The swap (publish timer, main thread); returns how long it held the loop's lock
-        [s]: the only part of it the loop thread can wait on."""
-        if done.error is not None:
-            self.get_logger().error(f"{done.label} refused: {done.error}")
-            return 0.0
-        prepared, table, design = done.built
-        with self.lock:
-            t0 = time.perf_counter()
-            self.loop.controller.apply_mechanism(prepared)
-            self.loop.drive.table = table
-            self.mechanism = design
-            held = time.perf_counter() - t0
-        self.get_logger().info(f"took up mechanism from {done.label} ({done.timing()})")
-        return held
-
-    def _on_design_yaml(self, msg: String) -> None:
-        if self.loop is None:
-            return
-        try:
-            self.takeup.submit(fb.from_mapping(yaml.safe_load(msg.data)), DESIGN_TOPIC)
-        except (ValueError, yaml.YAMLError) as exc:
-            self.get_logger().error(f"{DESIGN_TOPIC} refused: {exc}")
 
     def _add_gait_services(self) -> list:
         """``gait/start``, ``gait/stop`` (Trigger), ``gait/pause`` (SetBool) on the loop's

@@ -31,12 +31,16 @@ class DriverDesignTakeUp:
             self.takeup.step(self._apply_design)
 
     def _apply_design(self, done) -> None:
-        """On the control thread, at a tick boundary (timed by ``takeup.step``)."""
+        """On the control thread, at a tick boundary (timed by ``takeup.step``): two
+        assignments; the old table is freed, and the line logged, on the take-up thread."""
+        log = self.get_logger()
         if done.error is not None:
-            self.get_logger().error(f"{DESIGN_TOPIC} refused: {done.error}")
+            self.takeup.defer(lambda: log.error(f"{DESIGN_TOPIC} refused: {done.error}"))
             return
+        old = self.table
         self.table, self.mechanism = done.built
-        self.get_logger().info(f"took up mechanism from {DESIGN_TOPIC} ({done.timing()})")
+        self.takeup.defer(lambda: log.info(f"took up mechanism from {DESIGN_TOPIC} "
+                                           f"({done.timing()})"), old)
 
     def _on_design_yaml(self, msg: String) -> None:
         if self.plant is None:

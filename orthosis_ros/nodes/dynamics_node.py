@@ -217,16 +217,19 @@ class DynamicsNode(Node):
 
     def _apply_design(self, done) -> None:
         """On the control thread, at a tick boundary: plain assignments (timed by
-        ``takeup.step`` into ``takeup.cost``), or the refusal logged."""
+        ``takeup.step`` into ``takeup.cost``); what they replaced is freed, and the line
+        logged, on the take-up thread (``takeup.defer``), as a refusal's."""
+        log = self.get_logger()
         if done.error is not None:
-            self.get_logger().error(f"{done.label} refused: {done.error}")
+            self.takeup.defer(lambda: log.error(f"{done.label} refused: {done.error}"))
             return
         prepared, phase_ctl = done.built
-        self.ctl.apply_mechanism(prepared)
+        old = self.ctl.apply_mechanism(prepared), self.phase_ctl
         if phase_ctl is not None:
             phase_ctl.config = self.ctl.config  # a parameter set since the finish
             self.phase_ctl = phase_ctl
-        self.get_logger().info(f"took up mechanism from {done.label} ({done.timing()})")
+        self.takeup.defer(lambda: log.info(f"took up mechanism from {done.label} "
+                                           f"({done.timing()})"), *old)
 
     def _finish_design(self, design: fb.FourBarDesign, columns):
         """On the take-up thread, after the worker process built ``design``'s pinion columns

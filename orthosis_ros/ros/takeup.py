@@ -307,6 +307,18 @@ class _GcPaused:
                     gc.enable()
 
 
+def _free_then(log: Optional[Callable[[], None]], retired: tuple) -> None:
+    """:meth:`DesignTakeUp.defer`'s work on the take-up thread."""
+    with _FastSwitch():
+        for obj in retired:
+            for x in (obj if isinstance(obj, tuple) else (obj,)):
+                if isinstance(x, list):
+                    while x:
+                        del x[-500:]
+        if log is not None:
+            log()
+
+
 def start_worker_pool(name: str, build: Callable, inputs: Any,
                       warm: Any = _UNSET) -> ProcessPoolExecutor:
     """One worker process for ``build(inputs, design)``, started now (see the module); with
@@ -516,6 +528,20 @@ class DesignTakeUp(Generic[T]):
         held = swap(done) if done is not None else None
         self.cost.stepped(t0, time.perf_counter(), held, time.thread_time() - c0)
         return done
+
+    def defer(self, log: Optional[Callable[[], None]] = None, *retired: Any) -> None:
+        """From a swap, on the control thread: free ``retired`` (what the swap replaced; no
+        tick may read it any more) and then call ``log`` (the node's log line) on the take-up
+        thread instead. Freeing the old rows there goes in blocks of 500 (each one C call)
+        with the fast switch interval, so the control thread waits at most about a block for
+        the interpreter; in the swap, 8 000 rows (1 kHz) took 0.6 ms of CPU and 16 000 (2 kHz)
+        1.2 ms, and an rclpy log line 0.8-1.3 ms (its caller lookup reads the source file).
+        Lists directly in ``retired`` or in its tuples are emptied in place."""
+        with self._lock:
+            if not self._closed:
+                self._pool.submit(_free_then, log, retired)
+                return
+        _free_then(log, retired)
 
     @property
     def closed(self) -> bool:
