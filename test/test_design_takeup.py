@@ -552,3 +552,72 @@ def test_the_phase_estimate_controller_takes_up_a_design_off_the_control_thread(
         assert node.phase_ctl is swapped and node.takeup.swapped == 1
     finally:
         node.destroy_node()
+
+
+#: the rates each mode runs at, as the README's mode guide gives them ("Which mode when"): the
+#: control loop to 2 kHz; the node graph (multi, single) holds 100 Hz, multi 500 Hz on the
+#: edge of this 2-core machine, not 1 kHz (its reference runs trip with no design published);
+#: single warns above about 350 Hz. test_takeup_live.py runs the real-time cases of this list
+#: that the machine holds; here every rate's tables are built and swapped as the nodes do.
+SUPPORTED_RATES_HZ = {"loop": (100.0, 500.0, 1000.0, 2000.0), "multi": (100.0, 500.0),
+                      "single": (100.0,)}
+
+
+@pytest.mark.parametrize("rate_hz", sorted({r for rs in SUPPORTED_RATES_HZ.values()
+                                            for r in rs}))
+def test_the_published_designs_are_accepted_at_every_supported_rate(rate_hz: float) -> None:
+    """The live test's designs through the nodes' own take-up (the worker's
+    ``build_pinion_columns`` on the rate's table, the controller's ``prepared_for``, the
+    driver's ``with_pinion_columns``, the swap) at each rate a mode runs at, 2 kHz included:
+    each good design is taken up and the controller's pinion torques then equal the core's
+    ``analyze_gait`` of it at the ticks' phases (1e-9, on the worn body, as test_takeup_live
+    checks a bag); the one that does not assemble is refused by name and changes nothing."""
+    import live_takeup as lt
+
+    from orthosis_ros.control.assist import AssistController
+    from orthosis_ros.core import fourbar as fb
+    from orthosis_ros.core.body import load_body
+    from orthosis_ros.core.device import load_device
+    from orthosis_ros.core.gait import load_gait
+    from orthosis_ros.ros.takeup import (NOT_ASSEMBLED, build_pinion_columns, knee_inputs,
+                                         with_pinion_columns)
+
+    gait = load_gait(REPO / "config/gait_reduced.yaml")
+    start = fb.load_mechanism(REPO / "config/mechanism_paper.yaml")
+    ctl = AssistController(load_body(REPO / "config/body.yaml"), gait, start, rate_hz,
+                           device=load_device(REPO / "config/device.yaml"))
+    drive_table = ctl.table
+    n = ctl.table.q.shape[0]
+    assert n == int(round(8.0 * rate_hz))
+    ks = np.unique(np.linspace(0, n - 1, 40).astype(int))
+    t = ks / rate_hz
+    t_up = DesignTakeUp(build_pinion_columns, f"rate{rate_hz:g}", inputs=knee_inputs(ctl.table),
+                        finish=lambda d, c: (ctl.prepared_for(d, *c),
+                                             with_pinion_columns(drive_table, c)),
+                        period_s=1.0 / rate_hz)
+    def swap(result):       # at a tick boundary, as the nodes' swap
+        if result.error is None:
+            t_up.defer(None, ctl.apply_mechanism(result.built[0]))
+
+    try:
+        _, published = lt.design_mappings()
+        for label, mapping, assembles in published:
+            before = [ctl.tick(x)[8:10] for x in t]
+            t_up.submit(fb.from_mapping(mapping), label)
+            assert _wait(lambda: not t_up.busy, 120.0)
+            done = t_up.step(swap)
+            assert done is not None, label
+            if not assembles:
+                assert done.error == NOT_ASSEMBLED and done.built is None, label
+                assert [ctl.tick(x)[8:10] for x in t] == before, label
+                continue
+            assert done.error is None, (label, done.error)
+            assert done.build_thread.startswith("process"), done.build_thread
+            got = np.array([ctl.tick(x)[8:10] for x in t])
+            assert_allclose(got, lt.pinion_at(mapping, t), rtol=1e-9, atol=1e-12)
+            table = done.built[1]   # the driver's table: the same transmission
+            assert table.valid.all() and table.q.shape[0] == n
+            assert_allclose(table.dknee_dpinion, ctl.table.dknee_dpinion, rtol=0, atol=0)
+        assert t_up.swapped == 3 and t_up.cost.steps == 4
+    finally:
+        t_up.shutdown()

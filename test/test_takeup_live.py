@@ -11,9 +11,9 @@ design the run had taken up by then, equal to 1e-9 to the core's ``analyze_gait`
 design at the tick's phase, in publication order, each good design is taken up, the one that
 does not assemble (mounting 60 deg) never is and the design before it stays until the next;
 and the safety states stay OK (no stale_input, no trip) and the bringup reports 0 safety
-events; every node's log says the design was built in its worker process. Multi at 100 and 500 Hz,
-loop at 100, 500 and 1000 Hz (multi at 1 kHz does not hold on this machine with no design
-published; see RATES). ``orthosis optimize
+events; every node's log says the design was built in its worker process. Multi at 100 and
+500 Hz, single at 100 Hz, loop at 100, 500 and 1000 Hz (the mode guide's rates; see RATES).
+``orthosis optimize
 --publish`` is the second foreign publisher: its GA runs on the same machine while the gait
 runs, at normal priority, and its design is taken up the same way.
 
@@ -84,8 +84,16 @@ def _check(r: lt.Run, a: lt.Analysis, expected_ticks: int, refused: tuple[int, .
 # dynamics node's take-up at 1 kHz is test_design_takeup's, and the loop's is below. The loop
 # at 1 kHz is on the edge too: at load 3 it tripped stale_input with either worker (41-91 ms
 # reference gaps; process worker 2 passes in 5 single runs this session, thread 0 in 2)
+# The modes and rates follow the README's mode guide ("Which mode when"; the list is
+# test_design_takeup.SUPPORTED_RATES_HZ, where every one of them, 2 kHz loop included, is taken
+# up through the nodes' own build and swap without real time): the node graph at 100 Hz
+# (single: "quick runs and tests at 100 Hz", one executor and three take-up workers in one
+# process) and multi at 500 Hz, the control loop to 1 kHz. Multi at 1 kHz is not a supported
+# rate ("it holds 100 Hz easily, not 1 kHz"), and the loop at 2 kHz is not run live here (the
+# 1 kHz loop is already on this machine's edge).
 RATES = [("multi", 100.0),
          pytest.param("multi", 500.0, marks=pytest.mark.flaky(reruns=2)),
+         ("single", 100.0),
          ("loop", 100.0), ("loop", 500.0),
          pytest.param("loop", 1000.0, marks=pytest.mark.flaky(reruns=2))]
 
