@@ -171,8 +171,8 @@ def _dist(g: np.ndarray, period: float) -> str:
         return "no gaps"
     q = np.quantile(g, QUANTILES) / period
     return (f"n {g.size}, p50/p90/p99/p99.9 {q[0]:.3f}/{q[1]:.3f}/{q[2]:.2f}/{q[3]:.2f}, "
-            f"largest {g.max() / period:.1f} periods, over one period {np.mean(g > period * 1.5):.4f}"
-            f" (>1.5 periods)")
+            f"largest {g.max() / period:.1f} periods, share over 1.5 periods "
+            f"{np.mean(g > period * 1.5):.4f}")
 
 
 def interleaved(cases, pairs: int) -> None:
@@ -265,7 +265,8 @@ def interleaved(cases, pairs: int) -> None:
                 f"{sum(c['go'] for c in costs)}/{sum(c['to'] for c in costs)}")
         print(f"| {case} | {min(loads, default=0):.1f}-{max(loads, default=0):.1f} | {q(g0)} | "
               f"{q(g1)} | {q(gi)} | {t} | {step:.3f} | {over} | {late} | "
-              f"{', '.join(events['without'])}; {', '.join(events['with'])} |")
+              f"{', '.join(e.split()[0] for e in events['without'])}; "
+              f"{', '.join(e.split()[0] for e in events['with'])} |")
 
 
 def main() -> None:

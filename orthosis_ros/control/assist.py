@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -160,14 +161,18 @@ class AssistController:
         self._rows_from_table()
 
     @staticmethod
-    def _rows_of(tb: ReferenceTable) -> list:
-        """Per-tick rows of plain floats; built in blocks (each one C call of ``tolist``)
-        so that a build on a worker thread hands the interpreter back between blocks."""
+    def _rows_of(tb: ReferenceTable, pause: Callable[[], None] | None = None) -> list:
+        """Per-tick rows of plain floats; built in blocks of 100 rows (each one C call of
+        ``tolist``, tens of microseconds) so that a build on a worker thread hands the
+        interpreter back between blocks; ``pause()`` between two blocks (the take-up thread
+        steps off the interpreter there, :func:`orthosis_ros.ros.takeup.pause`)."""
         qk, qdk = tb.q[:, KNEE_INDEX], tb.qd[:, KNEE_INDEX]
         table = np.column_stack([qk, qdk, tb.knee_torque_nm, tb.dknee_dpinion])
         rows: list = []
-        for i in range(0, table.shape[0], 500):
-            rows.extend(table[i:i + 500].tolist())
+        for i in range(0, table.shape[0], 100):
+            if pause is not None and i:
+                pause()
+            rows.extend(table[i:i + 100].tolist())
         return rows
 
     def _rows_from_table(self) -> None:
@@ -195,15 +200,15 @@ class AssistController:
         return self.prepared_for(mechanism, ratio, speed, valid)
 
     def prepared_for(self, mechanism: fb.FourBarDesign, ratio: NDArray, speed: NDArray,
-                     valid: NDArray) -> tuple:
+                     valid: NDArray, pause: Callable[[], None] | None = None) -> tuple:
         """What :meth:`apply_mechanism` swaps in for ``mechanism``, from its pinion columns at
         this table's ticks: the four-bar ratio d knee / d pinion, the pinion speed [rad/s] and
         the assembly, (n, 2) each (a take-up worker process's build,
         :func:`orthosis_ros.ros.takeup.build_pinion_columns`). Reads, never writes, what
-        :meth:`tick` reads."""
+        :meth:`tick` reads. ``pause``: see :meth:`_rows_of`."""
         table = dataclasses.replace(self.table, dknee_dpinion=ratio, pinion_speed_rad_s=speed,
                                     valid=valid)
-        return mechanism, table, self._rows_of(table)
+        return mechanism, table, self._rows_of(table, pause)
 
     def apply_mechanism(self, prepared: tuple) -> tuple:
         """Swap in a :meth:`prepare_mechanism` result (three assignments: call between ticks);

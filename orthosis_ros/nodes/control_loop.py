@@ -80,7 +80,8 @@ from ..ros import topics
 from ..ros.graph import add_connections_service
 from ..ros.params import ParamSpec, config_path, declare_all
 from ..ros.spin import run_node
-from ..ros.takeup import DesignTakeUp, build_pinion_columns, knee_inputs, with_pinion_columns
+from ..ros.takeup import (DesignTakeUp, build_pinion_columns, knee_inputs, pause,
+                          with_pinion_columns)
 from ..ros.topics import DESIGN_TOPIC, design_qos
 from ..sim.plant import KneePlant, MotorConfig, winding_step
 from ..sim.sensors import SensorFaults
@@ -305,7 +306,7 @@ class ControlLoopNode(LoopDesignTakeUp, LoopObservation, ObserverLink, Lifecycle
         # columns), finished on the take-up thread, swapped in between ticks (ros/takeup.py)
         self.takeup = DesignTakeUp(
             build_pinion_columns, "control_loop", inputs=knee_inputs(controller.table),
-            finish=lambda d, c: (controller.prepared_for(d, *c),
+            finish=lambda d, c: (controller.prepared_for(d, *c, pause=pause),
                                  with_pinion_columns(drive.table, c), d), warm=mech,
             period_s=1.0 / rate)
         try:

@@ -50,7 +50,7 @@ from ..ros.graph import add_connections_service
 from ..ros.node_help import exit_for_help
 from ..ros.spin import run_node
 from ..ros.takeup import (DesignTakeUp, build_pinion_column_sets, build_pinion_columns,
-                          knee_inputs)
+                          knee_inputs, pause)
 
 OUTPUT_LABELS = ("t_cycle_s", "ff_right_nm", "ff_left_nm", "cmd_right_nm", "cmd_left_nm",
                  "pinion_right_nm", "pinion_left_nm", "knee_power_right_w", "knee_power_left_w",
@@ -237,9 +237,9 @@ class DynamicsNode(Node):
         with the phase-estimate controller, a copy of it on the new design, built here (the
         swap assigns it)."""
         if self.phase_ctl is None:
-            return self.ctl.prepared_for(design, *columns), None
+            return self.ctl.prepared_for(design, *columns, pause=pause), None
         clock, phase = columns
-        return (self.ctl.prepared_for(design, *clock),
+        return (self.ctl.prepared_for(design, *clock, pause=pause),
                 phase_controller_with(self.phase_ctl, design, phase))
 
     def _on_design_yaml(self, msg: String) -> None:
@@ -311,8 +311,9 @@ def phase_controller_with(ctl: TimeScaledAssist, design: fb.FourBarDesign, colum
     ``set_mechanism`` sets.)"""
     ratio = columns[0]
     rows: list = []
-    for i in range(0, ratio.shape[0], 500):
-        rows.extend(ratio[i:i + 500].tolist())
+    for i in range(0, ratio.shape[0], 100):
+        pause()   # off the interpreter lock between two blocks (ros/takeup.py)
+        rows.extend(ratio[i:i + 100].tolist())
     new = copy.copy(ctl)
     new.mechanism, new._ratio, new._n = design, rows, ctl.table.n
     return new

@@ -24,8 +24,9 @@ input. On a worker *thread* it still shares the node process's interpreter lock 
   :attr:`TakeUpResult.unpickle_s`); a ``ValueError`` there refuses the design with its
   message;
 * on the node's take-up thread, ``finish(design, built)`` makes what the swap assigns (the rows
-  of plain floats, in blocks, with the cyclic collector paused and the new rows frozen out of
-  its passes, see :class:`_GcPaused`);
+  of plain floats, in blocks of 100 rows with a :func:`pause` off the interpreter lock between
+  two, with the cyclic collector paused and the new rows frozen out of its passes, see
+  :class:`_GcPaused`);
 * the old design keeps running meanwhile; :meth:`DesignTakeUp.poll`, called at the start of
   the control callback (a tick boundary), returns the finished build, which the node then swaps
   in with plain assignments; a refused design comes back as its message, and nothing changes.
@@ -64,15 +65,18 @@ from ..core.reference import KNEE_INDEX
 from . import takeup_worker
 from .takeup_worker import NOT_ASSEMBLED, build_pinion_column_sets, build_pinion_columns
 
-__all__ = ["SWITCH_INTERVAL_S", "WORKER_ENV", "WORKERS", "TakeUpResult", "TakeUpCost",
+__all__ = ["SWITCH_INTERVAL_S", "PAUSE_S", "pause", "WORKER_ENV", "WORKERS", "TakeUpResult", "TakeUpCost",
            "DesignTakeUp",
            "knee_inputs", "build_pinion_columns", "build_pinion_column_sets", "with_pinion_columns", "start_worker_pool",
            "NOT_ASSEMBLED"]
 
 T = TypeVar("T")
 
-#: Interpreter switch interval while the take-up thread works [s] (restored afterwards).
+#: Interpreter switch interval while a thread worker builds [s] (restored afterwards).
 SWITCH_INTERVAL_S = 1e-4
+#: How long the take-up thread steps off the interpreter lock between two blocks of its work
+#: in the node's process (the result's unpickling, the finish's rows, freeing the old ones) [s]
+PAUSE_S = 2e-4
 #: environment variable choosing the worker of a :class:`DesignTakeUp` built with ``inputs``
 WORKER_ENV = "ORTHOSIS_TAKEUP_WORKER"
 #: worker kinds: a process (the default with ``inputs``) or the node process's own thread
@@ -307,16 +311,32 @@ class _GcPaused:
                     gc.enable()
 
 
+def pause() -> None:
+    """Between two blocks of the take-up thread's work in the node's process: off the
+    interpreter lock for :data:`PAUSE_S` (see the module)."""
+    time.sleep(PAUSE_S)
+
+
 def _free_then(log: Optional[Callable[[], None]], retired: tuple) -> None:
     """:meth:`DesignTakeUp.defer`'s work on the take-up thread."""
-    with _FastSwitch():
-        for obj in retired:
-            for x in (obj if isinstance(obj, tuple) else (obj,)):
-                if isinstance(x, list):
-                    while x:
-                        del x[-500:]
-        if log is not None:
-            log()
+    for obj in retired:
+        for x in (obj if isinstance(obj, tuple) else (obj,)):
+            if isinstance(x, list):
+                while x:
+                    del x[-100:]
+                    pause()
+    if log is not None:
+        log()
+
+
+def _unpack(x: Any) -> Any:
+    """The worker's ``_pack`` (each array of a build's result pickled on its own,
+    :mod:`orthosis_ros.ros.takeup_worker`) undone on the take-up thread, a :func:`pause`
+    before each leaf: one (n, 2) column is one C call (128 kB at 1 kHz)."""
+    if isinstance(x, tuple):
+        return tuple(_unpack(e) for e in x)
+    pause()
+    return pickle.loads(x)
 
 
 def start_worker_pool(name: str, build: Callable, inputs: Any,
@@ -440,7 +460,7 @@ class DesignTakeUp(Generic[T]):
         handoff_s = time.monotonic() - t1
         self.cost.busy()  # from here on the node's process works on it, until the swap
         u0, c0 = time.perf_counter(), time.thread_time()
-        built = pickle.loads(blob)
+        built = _unpack(blob)
         self._unpickle_cpu_s = time.thread_time() - c0
         return built, t1 - t0, handoff_s, time.perf_counter() - u0, f"process {pid}"
 
@@ -458,8 +478,8 @@ class DesignTakeUp(Generic[T]):
                              else self._build(self._inputs, design))
                 build_s = time.perf_counter() - t0
             t1, c1 = time.perf_counter(), time.thread_time()
-            if self._finish is not None:
-                with _FastSwitch(), _GcPaused():
+            if self._finish is not None:   # in blocks, with a pause() between them
+                with _GcPaused():
                     built = self._finish(design, built)
             finish_s, finish_cpu_s = time.perf_counter() - t1, time.thread_time() - c1
         except ValueError as exc:

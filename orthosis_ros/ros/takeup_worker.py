@@ -97,9 +97,16 @@ def build(design):
     pool's result thread). A ``ValueError`` (the design refused) goes back to the node as it
     is."""
     t0 = time.monotonic()
-    out = pickle.dumps(_STATE["build"](_STATE["inputs"], design),
-                       protocol=pickle.HIGHEST_PROTOCOL)
+    out = _pack(_STATE["build"](_STATE["inputs"], design))
     return out, t0, time.monotonic(), os.getpid()
+
+
+def _pack(x):
+    """Each array of a build's result (each leaf of nested tuples) pickled on its own, so the
+    node unpickles it leaf by leaf, a pause between two (``orthosis_ros.ros.takeup``)."""
+    if isinstance(x, tuple):
+        return tuple(_pack(e) for e in x)
+    return pickle.dumps(x, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 def build_pinion_columns(inputs, design):
