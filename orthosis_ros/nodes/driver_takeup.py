@@ -52,10 +52,12 @@ class DriverDesignTakeUp:
             self.get_logger().error(f"{DESIGN_TOPIC} refused: {exc}")
 
     def _stop_takeup(self) -> None:
-        """Stop the worker and log what the take-up cost this node's control path (once)."""
+        """Stop the worker and log what the take-up cost this node's control path (once, and
+        only if a design came)."""
         if self.takeup is not None and not self.takeup.closed:
             self.takeup.shutdown()
-            self.get_logger().info(self.takeup.cost.line())
+            if self.takeup.cost.steps:
+                self.get_logger().info(self.takeup.cost.line())
 
     def destroy_node(self):
         """The node's end without a lifecycle shutdown (Ctrl-C, ``run_node``): the worker

@@ -250,7 +250,8 @@ class DynamicsNode(Node):
 
     def destroy_node(self) -> None:
         self.takeup.shutdown()
-        self.get_logger().info(self.takeup.cost.line())
+        if self.takeup.cost.steps:  # a design was taken up or refused
+            self.get_logger().info(self.takeup.cost.line())
         super().destroy_node()
 
     def _on_reference(self, data: bytes) -> None:

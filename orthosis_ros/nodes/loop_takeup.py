@@ -56,8 +56,9 @@ class LoopDesignTakeUp:
             self.get_logger().error(f"{DESIGN_TOPIC} refused: {exc}")
 
     def _stop_takeup(self) -> None:
-        """Stop the worker and log what the take-up cost the loop's ticks."""
+        """Stop the worker and log what the take-up cost the loop's ticks (if a design came)."""
         if self.takeup is not None:
             self.takeup.shutdown()
-            self.get_logger().info(self.takeup.cost.line())
+            if self.takeup.cost.steps:
+                self.get_logger().info(self.takeup.cost.line())
             self.takeup = None
