@@ -138,7 +138,8 @@ def _costs(r) -> list[dict]:
     out = []
     pat = re.compile(
         r"\[(?P<node>[\w./]+)\]:? take-up cost: (?P<steps>\d+) steps, control path held "
-        r"(?P<step>\d+) us at most \(period (?P<period>\d+) us; step CPU (?P<stepc>\d+) us\), unpickle (?P<unp>\d+) us "
+        r"(?P<step>\d+) us at most \(period (?P<period>\d+) us; step CPU (?P<stepc>\d+) us\), "
+        r"unpickle (?P<unp>\d+) us "
         r"\((?P<unpc>\d+) us CPU\), finish (?P<fin>\d+) us \((?P<finc>\d+) us CPU\) at most; "
         r"ticks over one period: (?P<ow>\d+) of (?P<tw>\d+) with take-up work, (?P<oo>\d+) "
         r"of (?P<to>\d+) without; ticks more than one period late: (?P<gw>\d+) with, "
@@ -241,7 +242,8 @@ def interleaved(cases, pairs: int) -> None:
                   "without")
         table.append((case, loads, g0, g1, gi, tests, costs, events))
     print("\n| case | load | gaps without designs p50/p99/largest (periods) | with designs | "
-          "in take-up windows | KS D (p), with / inside against without | control path held by a step, "
+          "in take-up windows | KS D (p), with / inside against without | control path held "
+          "by a step, "
           "largest (periods) | ticks over one period, with take-up work / without | ticks "
           "over one period late, with / without | safety events without; with |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")

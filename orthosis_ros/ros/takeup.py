@@ -65,9 +65,9 @@ from ..core.reference import KNEE_INDEX
 from . import takeup_worker
 from .takeup_worker import NOT_ASSEMBLED, build_pinion_column_sets, build_pinion_columns
 
-__all__ = ["SWITCH_INTERVAL_S", "PAUSE_S", "pause", "WORKER_ENV", "WORKERS", "TakeUpResult", "TakeUpCost",
-           "DesignTakeUp",
-           "knee_inputs", "build_pinion_columns", "build_pinion_column_sets", "with_pinion_columns", "start_worker_pool",
+__all__ = ["SWITCH_INTERVAL_S", "PAUSE_S", "pause", "WORKER_ENV", "WORKERS", "TakeUpResult",
+           "TakeUpCost", "DesignTakeUp", "knee_inputs", "build_pinion_columns",
+           "build_pinion_column_sets", "with_pinion_columns", "start_worker_pool",
            "NOT_ASSEMBLED"]
 
 T = TypeVar("T")
@@ -258,7 +258,8 @@ class TakeUpCost:
         """One log line (``take-up cost: ...``; benchmarks/bench_takeup.py reads it)."""
         s = self.summary()
         return ("take-up cost: {steps} steps, control path held {step_us_max:.0f} us at most "
-                "(period {period_us:.0f} us; step CPU {step_cpu_us_max:.0f} us), unpickle {unpickle_us_max:.0f} us "
+                "(period {period_us:.0f} us; step CPU {step_cpu_us_max:.0f} us), unpickle "
+                "{unpickle_us_max:.0f} us "
                 "({unpickle_cpu_us_max:.0f} us CPU), finish {finish_us_max:.0f} us "
                 "({finish_cpu_us_max:.0f} us CPU) at most; ticks over one period: "
                 "{over_period_with} of {ticks_with} with take-up work, {over_period_without} "
