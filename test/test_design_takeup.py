@@ -113,6 +113,30 @@ def test_worker_builds_the_latest_and_refuses_with_a_reason() -> None:
         t.shutdown()
 
 
+def test_what_a_swap_replaced_is_freed_and_logged_on_the_takeup_thread() -> None:
+    """``defer`` from the control thread: the old rows (lists, directly or in a tuple) are
+    emptied, and the log line called, on the take-up thread, after a running build; the
+    caller returns at once. After shutdown it is done in the caller."""
+    release = threading.Event()
+    t = DesignTakeUp(lambda d: release.wait(10) and d, "unit")
+    try:
+        rows = [[float(i)] * 8 for i in range(2000)]
+        table = [[1.0, 2.0]] * 3
+        logged = []
+        t.submit("a")                                       # the take-up thread is busy
+        t.defer(lambda: logged.append(threading.current_thread().name), ("m", rows), table)
+        assert rows and logged == []                        # nothing done in the caller
+        release.set()
+        assert _wait(lambda: logged == ["unit-takeup_0"])
+        assert rows == [] and table == []
+    finally:
+        release.set()
+        t.shutdown()
+    late = [[0.0]]
+    t.defer(lambda: logged.append(threading.current_thread().name), late)
+    assert late == [] and logged[-1] == threading.current_thread().name
+
+
 def test_a_build_quicker_than_the_submit_returns_does_not_hang_the_caller() -> None:
     """A design built (or refused) before ``submit`` has returned must not block it.
 
@@ -233,6 +257,7 @@ def test_dynamics_node_keeps_ticking_while_the_design_builds(rclpy_context,
             return r
 
         node.takeup.poll = polled
+        old_rows = node.ctl._rows
         node._on_design_yaml(String(data=yaml.safe_dump(mapping)))
         # the build is held: the control path answers every tick with the old design
         during = [tick() for _ in range(50)]
@@ -246,6 +271,8 @@ def test_dynamics_node_keeps_ticking_while_the_design_builds(rclpy_context,
                 break
             threading.Event().wait(0.002)
         assert_allclose(got, pinion(new), rtol=1e-9)  # swapped at a tick, whole
+        # the old rows were freed on the take-up thread, not in the swap
+        assert _wait(lambda: old_rows == []) and len(node.ctl._rows) == int(8 * rate_hz)
         assert built_on and built_on[0] is not threading.main_thread()
         # built in the worker process, not in this one
         assert results[0].build_thread == f"process {node.takeup.worker_info()['pid']}"
@@ -412,3 +439,185 @@ def test_no_worker_is_left_after_the_node_process_ends(leased_domain, sig) -> No
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def test_takeup_cost_counts_ticks_with_and_without_takeup_work() -> None:
+    """:class:`TakeUpCost` by hand: 1 ms period; take-up work in the node's process from
+    t = 2.5 ms to the step ending at t = 3.1 ms; ticks start every 1 ms and last 0.2 ms, except
+    one long tick outside the window and a late start inside it."""
+    from orthosis_ros.ros.takeup import TakeUpCost
+
+    ms = 1e-3
+    c2 = TakeUpCost(1e-3)
+    c2.tick(0.0, 0.2 * ms)              # without (the first: no gap)
+    c2.tick(1.0 * ms, 2.3 * ms)         # without, 1.3 ms long: over one period
+    c2._busy_from = 2.5 * ms            # what busy() stores (its perf_counter) at 2.5 ms
+    c2.tick(2.4 * ms, 2.6 * ms)         # with: work running at its end
+    c2.stepped(3.0 * ms, 3.1 * ms)      # the step: 100 us on the control thread
+    c2.tick(3.8 * ms, 4.0 * ms)         # with: the step ended after the previous start
+    c2.tick(4.9 * ms, 5.0 * ms)         # without: the step ended before 3.8 ms
+    c2.tick(6.2 * ms, 6.4 * ms)         # without, a 1.3 ms gap
+    s = c2.summary()
+    assert (s["ticks_without"], s["ticks_with"]) == (4, 2)
+    assert (s["over_period_without"], s["over_period_with"]) == (1, 0)
+    # gaps: 1.0, 1.4 (with), 1.4 (with), 1.1, 1.3 ms: none over 2 periods (a period missed)
+    assert (s["stalls_without"], s["stalls_with"]) == (0, 0)
+    c2.tick(8.3 * ms, 8.4 * ms)         # without, 2.1 ms after the last start: a stall
+    c2.stepped(8.5 * ms, 9.0 * ms, held_s=20e-6)   # a swap under the lock: 20 us held
+    c2.tick(10.6 * ms, 10.7 * ms)       # with (the step ended after 8.3 ms), a stall
+    s = c2.summary()
+    assert (s["stalls_without"], s["stalls_with"]) == (1, 1)
+    assert (s["ticks_without"], s["ticks_with"]) == (5, 3)
+    assert s["steps"] == 2 and s["step_us_total"] == pytest.approx(120.0, abs=1e-6)
+    assert s["step_us_max"] == pytest.approx(100.0, abs=1e-6)
+    assert s["gap_us_max_with"] == pytest.approx(2300.0, abs=1e-6)
+    assert s["tick_us_max_without"] == pytest.approx(1300.0, abs=1e-6)
+    assert "2 steps" in c2.line() and "0 of 3 with take-up work" in c2.line()
+
+
+def test_the_phase_estimate_controller_takes_up_a_design_off_the_control_thread(
+        rclpy_context, monkeypatch) -> None:
+    """With ``phase_source: estimate`` (the default bringup's, the wearer's EKF) the
+    dynamics node's phase controller took the design up on the control thread:
+    ``TimeScaledAssist.set_mechanism`` there ran the four-bar over its 4000-phase table
+    (13-17 ms of CPU, more than a period at 100 Hz). Now its columns come from the worker
+    process too: no four-bar analysis runs in the node's process at all during a take-up (any
+    thread; ``fb.analyze`` patched here, not in the worker), and after the swap the node's
+    commands equal a ``TimeScaledAssist`` built on the new design (its own ``set_mechanism``)
+    at the same phase and cadence."""
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray, String
+
+    from orthosis_ros.control.phase_assist import TimeScaledAssist
+    from orthosis_ros.core import fourbar as fb
+    from orthosis_ros.core.gait import evaluate_gait, load_gait
+    from orthosis_ros.core.kinematics import JOINTS
+    from orthosis_ros.nodes.dynamics_node import OUTPUT_LABELS, DynamicsNode
+    from orthosis_ros.ros.cdr import serialize_cdr
+    from orthosis_ros.ros.msg_conv import reference_msg
+
+    rate_hz = 100.0
+    node = DynamicsNode(parameter_overrides=[Parameter("rate_hz", value=rate_hz),
+                                             Parameter("phase_source", value="estimate")])
+    published = []
+    node.pub_out.publish = published.append
+    try:
+        assert node.phase_ctl is not None and node.takeup.worker == "process"
+        gait = load_gait(REPO / "config/gait_reduced.yaml")
+        mapping = yaml.safe_load((REPO / "config/mechanism_paper.yaml").read_text())
+        mapping["mounting_angle_deg"] = 37.0
+        new = fb.from_mapping(mapping)
+        old_ctl = node.phase_ctl
+        reference = TimeScaledAssist(node.ctl.body, gait, new, node._config(node.p))
+        i = OUTPUT_LABELS.index("pinion_right_nm")
+        probes = [int(f * rate_hz * 8.0) for f in (0.1, 0.4, 0.55, 0.9)]
+
+        def tick(k):
+            t = k / rate_hz
+            g = evaluate_gait(gait, t)
+            node._on_reference(serialize_cdr(reference_msg(JOINTS, t, g.q[0], g.qd[0],
+                                                           g.qdd[0])))
+            return np.array(deserialize_message(published[-1], Float64MultiArray).data[i:i + 2])
+
+        def expected(ctl, k):
+            phase = (k / rate_hz) / 8.0
+            return np.array(ctl.tick(phase, node.est_rate_hz)[8:10])
+
+        for k in probes:     # before: the start-up design
+            assert_allclose(tick(k), expected(old_ctl, k), rtol=1e-12)
+        calls = []
+        real = fb.analyze
+        monkeypatch.setattr(fb, "analyze", lambda *a, **kw: (
+            calls.append(threading.current_thread().name), real(*a, **kw))[1])
+        node._on_design_yaml(String(data=yaml.safe_dump(mapping)))
+        k = 0
+        while node.phase_ctl is old_ctl and k < 5000:
+            tick(k % int(8 * rate_hz))
+            k += 1
+            threading.Event().wait(0.002)
+        assert node.phase_ctl is not old_ctl, "not taken up"
+        assert calls == [], f"four-bar analysis in the node's process: {calls}"
+        monkeypatch.setattr(fb, "analyze", real)
+        for k in probes:     # after: the new design, as its own set_mechanism gives it
+            assert_allclose(tick(k), expected(reference, k), rtol=1e-12)
+        assert not np.allclose(expected(reference, probes[1]), expected(old_ctl, probes[1]))
+        assert node.takeup.cost.steps == 1 and node.takeup.cost.ticks[1] >= 1
+        # a design that does not assemble is refused (on the phase table too); no change
+        mapping["mounting_angle_deg"] = 60.0
+        swapped = node.phase_ctl
+        node._on_design_yaml(String(data=yaml.safe_dump(mapping)))
+        assert _wait(lambda: not node.takeup.busy)
+        tick(0)
+        assert node.phase_ctl is swapped and node.takeup.swapped == 1
+    finally:
+        node.destroy_node()
+
+
+#: the rates each mode runs at, as the README's mode guide gives them ("Which mode when"): the
+#: control loop to 2 kHz; the node graph (multi, single) holds 100 Hz, multi 500 Hz on the
+#: edge of this 2-core machine, not 1 kHz (its reference runs trip with no design published);
+#: single warns above about 350 Hz. test_takeup_live.py runs the real-time cases of this list
+#: that the machine holds; here every rate's tables are built and swapped as the nodes do.
+SUPPORTED_RATES_HZ = {"loop": (100.0, 500.0, 1000.0, 2000.0), "multi": (100.0, 500.0),
+                      "single": (100.0,)}
+
+
+@pytest.mark.parametrize("rate_hz", sorted({r for rs in SUPPORTED_RATES_HZ.values()
+                                            for r in rs}))
+def test_the_published_designs_are_accepted_at_every_supported_rate(rate_hz: float) -> None:
+    """The live test's designs through the nodes' own take-up (the worker's
+    ``build_pinion_columns`` on the rate's table, the controller's ``prepared_for``, the
+    driver's ``with_pinion_columns``, the swap) at each rate a mode runs at, 2 kHz included:
+    each good design is taken up and the controller's pinion torques then equal the core's
+    ``analyze_gait`` of it at the ticks' phases (1e-9, on the worn body, as test_takeup_live
+    checks a bag); the one that does not assemble is refused by name and changes nothing."""
+    import live_takeup as lt
+
+    from orthosis_ros.control.assist import AssistController
+    from orthosis_ros.core import fourbar as fb
+    from orthosis_ros.core.body import load_body
+    from orthosis_ros.core.device import load_device
+    from orthosis_ros.core.gait import load_gait
+    from orthosis_ros.ros.takeup import (NOT_ASSEMBLED, build_pinion_columns, knee_inputs,
+                                         with_pinion_columns)
+
+    gait = load_gait(REPO / "config/gait_reduced.yaml")
+    start = fb.load_mechanism(REPO / "config/mechanism_paper.yaml")
+    ctl = AssistController(load_body(REPO / "config/body.yaml"), gait, start, rate_hz,
+                           device=load_device(REPO / "config/device.yaml"))
+    drive_table = ctl.table
+    n = ctl.table.q.shape[0]
+    assert n == int(round(8.0 * rate_hz))
+    ks = np.unique(np.linspace(0, n - 1, 40).astype(int))
+    t = ks / rate_hz
+    t_up = DesignTakeUp(build_pinion_columns, f"rate{rate_hz:g}", inputs=knee_inputs(ctl.table),
+                        finish=lambda d, c: (ctl.prepared_for(d, *c),
+                                             with_pinion_columns(drive_table, c)),
+                        period_s=1.0 / rate_hz)
+    def swap(result):       # at a tick boundary, as the nodes' swap
+        if result.error is None:
+            t_up.defer(None, ctl.apply_mechanism(result.built[0]))
+
+    try:
+        _, published = lt.design_mappings()
+        for label, mapping, assembles in published:
+            before = [ctl.tick(x)[8:10] for x in t]
+            t_up.submit(fb.from_mapping(mapping), label)
+            assert _wait(lambda: not t_up.busy, 120.0)
+            done = t_up.step(swap)
+            assert done is not None, label
+            if not assembles:
+                assert done.error == NOT_ASSEMBLED and done.built is None, label
+                assert [ctl.tick(x)[8:10] for x in t] == before, label
+                continue
+            assert done.error is None, (label, done.error)
+            assert done.build_thread.startswith("process"), done.build_thread
+            got = np.array([ctl.tick(x)[8:10] for x in t])
+            assert_allclose(got, lt.pinion_at(mapping, t), rtol=1e-9, atol=1e-12)
+            table = done.built[1]   # the driver's table: the same transmission
+            assert table.valid.all() and table.q.shape[0] == n
+            assert_allclose(table.dknee_dpinion, ctl.table.dknee_dpinion, rtol=0, atol=0)
+        assert t_up.swapped == 3 and t_up.cost.steps == 4
+    finally:
+        t_up.shutdown()

@@ -24,10 +24,12 @@ matched at that call is neither serialised nor published (the heartbeat's sequen
 counts every evaluation); a subscriber gets every row from the call after it matched.
 ``/diagnostics`` also carries an ``orthosis/control_loop`` status (ticks, missed periods,
 overrun faults, dropped observations) every ``safety_monitor.diagnostics_period_s``, and
-``~/loop_stats`` (std_srvs/Trigger) returns them as JSON. A design published on
+``~/loop_stats`` (std_srvs/Trigger) returns them as JSON, with what design take-ups cost the
+loop's ticks (``takeup``: :class:`orthosis_ros.ros.takeup.TakeUpCost`). A design published on
 ``mechanism_design`` is built on a worker
 (:mod:`orthosis_ros.ros.takeup`) and swapped into the controller and the drive between two ticks
-by the publish timer; one that does not assemble is refused and logged, the old one kept.
+by the publish timer (:mod:`orthosis_ros.nodes.loop_takeup`); one that does not assemble is
+refused and logged, the old one kept.
 
 Differences from the node graph, all from having no topics inside: the loop's clock is the
 wall clock's deadlines, not an rcl timer (missed deadlines are skipped and counted; a wake-up
@@ -59,7 +61,6 @@ from functools import partial
 
 import numpy as np
 import rclpy
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from std_msgs.msg import Bool, String
@@ -79,12 +80,14 @@ from ..ros import topics
 from ..ros.graph import add_connections_service
 from ..ros.params import ParamSpec, config_path, declare_all
 from ..ros.spin import run_node
-from ..ros.takeup import DesignTakeUp, build_pinion_columns, knee_inputs, with_pinion_columns
+from ..ros.takeup import (DesignTakeUp, build_pinion_columns, knee_inputs, pause,
+                          with_pinion_columns)
 from ..ros.topics import DESIGN_TOPIC, design_qos
 from ..sim.plant import KneePlant, MotorConfig, winding_step
 from ..sim.sensors import SensorFaults
 from . import dynamics_node, gait_phase, safety_monitor, sim_driver
 from .loop_observation import LoopObservation, TickPublisher, reference_cdr
+from .loop_takeup import LoopDesignTakeUp
 from .observer_link import ObserverLink
 
 __all__ = ["ControlLoopNode", "PARTS", "SHARED", "LOOP_SPECS", "SPECS", "UNSUPPORTED",
@@ -191,7 +194,7 @@ def loop_parameters(sections: dict[str, dict]) -> dict:
     return out
 
 
-class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
+class ControlLoopNode(LoopDesignTakeUp, LoopObservation, ObserverLink, LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__("control_loop", **kwargs)
         flat = declare_all(self, SPECS, self._cross_check)
@@ -303,8 +306,9 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         # columns), finished on the take-up thread, swapped in between ticks (ros/takeup.py)
         self.takeup = DesignTakeUp(
             build_pinion_columns, "control_loop", inputs=knee_inputs(controller.table),
-            finish=lambda d, c: (controller.prepared_for(d, *c),
-                                 with_pinion_columns(drive.table, c), d), warm=mech)
+            finish=lambda d, c: (controller.prepared_for(d, *c, pause=pause),
+                                 with_pinion_columns(drive.table, c), d), warm=mech,
+            period_s=1.0 / rate)
         try:
             self._make_interface()
         except RuntimeError as exc:  # the observer process did not come up
@@ -413,11 +417,6 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         self._stop_observer()
         return TransitionCallbackReturn.SUCCESS
 
-    def _stop_takeup(self) -> None:
-        if self.takeup is not None:
-            self.takeup.shutdown()
-            self.takeup = None
-
     def destroy_node(self):
         self._stop_thread()
         self._stop_observer()
@@ -437,6 +436,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         sys.setswitchinterval(self.p["loop"]["switch_interval_s"])
         timer, loop, lock = self.timer, self.loop, self.lock
         stop, timing = self.stop_flag, self.timing
+        takeup_tick = self.takeup.cost.tick  # the take-up's share of the ticks (ros/takeup.py)
         perf, wall = time.perf_counter, time.time_ns
         size = timing.shape[0]
         timer.start()
@@ -446,6 +446,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
             stamp = wall()
             with lock:
                 ran = loop.step(stamp, late, skipped, t_start)
+            takeup_tick(t_start, perf())
             if ran:
                 i = self.n_timed % size
                 timing[i] = (late, loop.tick_to_command_s, perf() - t_start,
@@ -465,6 +466,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
                 "observations_decimated": ring.decimated if ring else 0,
                 "observations_before_observer": getattr(ring, "skipped", 0) if ring else 0,
                 "observer": self.observer_state(),
+                "takeup": self.takeup.cost.summary() if self.takeup is not None else None,
                 "safety_events": list(loop.log) if loop else []}
 
     def _write_stats(self) -> None:
@@ -489,31 +491,6 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
     def _on_stats(self, _req, res):
         res.success, res.message = True, json.dumps(self.stats())
         return res
-
-    def _swap_design(self) -> None:
-        """Swap a built design in between two ticks (the loop's lock), both the controller's
-        and the driver's transmission at once; log a refusal. Called by the publish timer."""
-        done = self.takeup.poll() if self.takeup is not None else None
-        if done is None or self.loop is None:
-            return
-        if done.error is not None:
-            self.get_logger().error(f"{done.label} refused: {done.error}")
-            return
-        prepared, table, design = done.built
-        with self.lock:
-            self.loop.controller.apply_mechanism(prepared)
-            self.loop.drive.table = table
-            self.mechanism = design
-        self.get_logger().info(f"took up mechanism from {done.label} (built in "
-                               f"{done.build_s * 1e3:.0f} ms on {done.build_thread})")
-
-    def _on_design_yaml(self, msg: String) -> None:
-        if self.loop is None:
-            return
-        try:
-            self.takeup.submit(fb.from_mapping(yaml.safe_load(msg.data)), DESIGN_TOPIC)
-        except (ValueError, yaml.YAMLError) as exc:
-            self.get_logger().error(f"{DESIGN_TOPIC} refused: {exc}")
 
     def _add_gait_services(self) -> list:
         """``gait/start``, ``gait/stop`` (Trigger), ``gait/pause`` (SetBool) on the loop's

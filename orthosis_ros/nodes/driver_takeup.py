@@ -27,14 +27,20 @@ class DriverDesignTakeUp:
         return with_pinion_columns(self.table, columns), design
 
     def _swap_design(self) -> None:
-        done = self.takeup.poll() if self.takeup is not None else None
-        if done is None:
-            return
+        if self.takeup is not None:  # one attribute read unless a build is ready
+            self.takeup.step(self._apply_design)
+
+    def _apply_design(self, done) -> None:
+        """On the control thread, at a tick boundary (timed by ``takeup.step``): two
+        assignments; the old table is freed, and the line logged, on the take-up thread."""
+        log = self.get_logger()
         if done.error is not None:
-            self.get_logger().error(f"{DESIGN_TOPIC} refused: {done.error}")
+            self.takeup.defer(lambda: log.error(f"{DESIGN_TOPIC} refused: {done.error}"))
             return
+        old = self.table
         self.table, self.mechanism = done.built
-        self.get_logger().info(f"took up mechanism from {DESIGN_TOPIC} ({done.timing()})")
+        self.takeup.defer(lambda: log.info(f"took up mechanism from {DESIGN_TOPIC} "
+                                           f"({done.timing()})"), old)
 
     def _on_design_yaml(self, msg: String) -> None:
         if self.plant is None:
@@ -44,3 +50,17 @@ class DriverDesignTakeUp:
             self.takeup.submit(fb.from_mapping(yaml.safe_load(msg.data)))
         except (ValueError, yaml.YAMLError) as exc:
             self.get_logger().error(f"{DESIGN_TOPIC} refused: {exc}")
+
+    def _stop_takeup(self) -> None:
+        """Stop the worker and log what the take-up cost this node's control path (once, and
+        only if a design came)."""
+        if self.takeup is not None and not self.takeup.closed:
+            self.takeup.shutdown()
+            if self.takeup.cost.steps:
+                self.get_logger().info(self.takeup.cost.line())
+
+    def destroy_node(self):
+        """The node's end without a lifecycle shutdown (Ctrl-C, ``run_node``): the worker
+        stopped here too, not only by its parent's exit."""
+        self._stop_takeup()
+        return super().destroy_node()
