@@ -86,14 +86,14 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
 
 class Measurement(NamedTuple):
     """What the driver reports for one step: the stamp (ns) of the tick it answers, the knee
-    angles (rad, as the encoders read them), rates (rad/s), device torques (N m) and the motor
-    currents (A), each (2,) [right, left]."""
+    angles (rad, as the encoders read them) and rates (rad/s), (2,) arrays, the device torques
+    (N m) and the motor currents (A), pairs of floats; each [right, left]."""
 
     stamp_ns: int
     q_rad: NDArray
     qd_rad_s: NDArray
-    device_nm: NDArray
-    current_a: NDArray
+    device_nm: tuple[float, float]
+    current_a: tuple[float, float]
 
 
 class Drive:
@@ -122,12 +122,52 @@ class Drive:
         self.p, self.table, self.guard = p, table, guard
         self.plant, self.sensors, self.thermal = plant, sensors, thermal
         self.winding_c = np.array(winding_c, dtype=float)
-        self.device_nm = np.zeros(2)
-        self.patient_nm = np.zeros(2)
-        self.pinion_nm = np.zeros(2)
-        self.current_a = np.zeros(2)
         self.out = None  # the guard's last output
         self.enc = None  # what the encoders read after the last step (q, qd)
+        #: the last step's winding temperatures, device, patient and pinion torques and
+        #: currents as plain float pairs (no arrays are built per step; the properties below
+        #: give them as arrays)
+        self._floats = (self.winding_c.tolist(), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0),
+                        (0.0, 0.0))
+        self._row_table, self._row_cache = None, {}
+        for k in range(table.t_s.size):  # the start-up table's rows now, not in the loop
+            self._table_row(table, k)
+
+    @property
+    def device_nm(self) -> NDArray:
+        """The device's knee torques (2,) N m applied in the last step."""
+        return np.array(self._floats[1])
+
+    @property
+    def patient_nm(self) -> NDArray:
+        """The wearer's knee torques (2,) N m in the last step (the plant's, less the
+        device's)."""
+        return np.array(self._floats[2])
+
+    @property
+    def pinion_nm(self) -> NDArray:
+        """The pinion torques (2,) N m of the last step."""
+        return np.array(self._floats[3])
+
+    @property
+    def current_a(self) -> NDArray:
+        """The motor currents (2,) A of the last step."""
+        return np.array(self._floats[4])
+
+    def _table_row(self, tb: ReferenceTable, k: int) -> tuple:
+        """Tick ``k``'s transmission ratios [right, left], double support and reference knee
+        rates of ``tb``, as plain floats: read from the arrays once per tick of a table
+        (kept while ``tb`` is the drive's table; a new one starts a new cache)."""
+        if tb is not self._row_table:
+            self._row_table, self._row_cache = tb, {}
+        row = self._row_cache.get(k)
+        if row is None:
+            ref_qd = tb.qd[k].tolist()
+            row = self._row_cache[k] = (
+                tb.dknee_dpinion[k].tolist(),
+                tb.double_support is not None and bool(tb.double_support[k]),
+                (ref_qd[_KNEE0], ref_qd[_KNEE1]))
+        return row
 
     def _rate(self, qd) -> NDArray:
         """The encoders' knee rates (the sensors' faults on them, when they have any)."""
@@ -155,12 +195,13 @@ class Drive:
         mode = g.level() if out is None else out.mode
         caps = (0.0, 0.0) if out is None else out.knee_cap_nm
         zero = mode != GuardMode.ASSIST and mode != GuardMode.HOLD
-        return (float(any(r in g.latched for r in STALE_REASONS)), float(zero),
-                *self.winding_c.tolist(), *self.device_nm.tolist(), *self.patient_nm.tolist(),
-                float(mode), float(bool(g.latched)), float(any(g.latched.values())),
+        latched = g.latched
+        w, d, pt, pn, cu = self._floats
+        return (float(bool(latched) and any(r in latched for r in STALE_REASONS)), float(zero),
+                *w, *d, *pt, float(mode), float(bool(latched)),
+                float(bool(latched) and any(latched.values())),
                 float(now_s - g.last_active_s <= 1.0 / self.p["rate_hz"]),
-                *self.pinion_nm.tolist(), *self.current_a.tolist(), *caps, g.scale,
-                float(g.heartbeat_seq or 0))
+                *pn, *cu, *caps, g.scale, float(g.heartbeat_seq or 0))
 
     def step(self, t_cycle_s: float, now_s: float, stamp_ns: int, payload: Any = None) -> list:
         """Advance one period from phase time ``t_cycle_s`` under the guard's output.
@@ -176,15 +217,12 @@ class Drive:
         dt = 1.0 / rate
         tb = self.table
         k = int(round(t_cycle_s * rate)) % tb.t_s.size
-        ratio = tb.dknee_dpinion[k].tolist()
+        ratio, double, ref_qd = self._table_row(tb, k)
         plant = self.plant
         if self.enc is None:  # the encoders' first reading
             self.enc = (self.sensors.read(plant.q), self._rate(plant.qd))
         q, qd = self.enc
-        double = tb.double_support is not None and bool(tb.double_support[k])
-        ref_qd = tb.qd[k].tolist()
-        out = self.guard.step(now_s, q, qd, ratio, double,
-                              (ref_qd[_KNEE0], ref_qd[_KNEE1]), tick=k)
+        out = self.guard.step(now_s, q, qd, ratio, double, ref_qd, tick=k)
         self.out = out
         d0, d1 = out.knee_torque_nm
         p0, p1 = out.pinion_torque_nm
@@ -200,15 +238,20 @@ class Drive:
         plant.step(t_cycle_s, dt, delivered)
         kt, offset = p["torque_constant_nm_per_a"], p.get("fault_current_offset_a", 0.0)
         i0, i1 = p0 / kt + offset, p1 / kt + offset
-        current, pinion = np.array((i0, i1)), np.array((p0, p1))
-        self.winding_c = self.thermal(self.winding_c, pinion, dt)
-        self.guard.measured(now_s, (i0, i1), self.winding_c.tolist())
-        q = self.sensors.read(plant.q)
+        self.winding_c = self.thermal(self.winding_c, (p0, p1), dt)
+        winding = self.winding_c.tolist()
+        guard = self.guard
+        guard.measured(now_s, (i0, i1), winding)
+        sensors = self.sensors
+        q = sensors.read(plant.q)
         qd = self._rate(plant.qd)
-        self.guard.observe(now_s, qd, getattr(plant, "last_dt_s", dt))
+        guard.observe(now_s, qd, getattr(plant, "last_dt_s", dt))
         self.enc = (q, qd)
-        device = np.array((d0, d1))
-        self.device_nm, self.pinion_nm, self.current_a = device, pinion, current
-        self.patient_nm = plant.applied_torque_nm - np.asarray(delivered)
+        applied = plant.applied_torque_nm
+        a0, a1 = applied.tolist() if isinstance(applied, np.ndarray) else \
+            (float(applied[0]), float(applied[1]))
+        device, current = (d0, d1), (i0, i1)
+        self._floats = (winding, device, (a0 - delivered[0], a1 - delivered[1]), (p0, p1),
+                        current)
         m = Measurement(stamp_ns, q, qd, device, current)
-        return self.sensors.send(now_s, m if payload is None else payload(m))
+        return sensors.send(now_s, m if payload is None else payload(m))

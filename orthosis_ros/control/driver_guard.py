@@ -60,6 +60,7 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import cached_property
+from typing import NamedTuple
 
 from .torque_residual import TorqueResidual
 
@@ -91,6 +92,9 @@ ACTUATOR_FAULTS = frozenset({"over_current", "encoder_non_finite", "encoder_stuc
 MONITOR_PASSING_REASONS = frozenset({"phase_unconfident"})
 MONITOR_ACTUATOR_REASONS = frozenset({"over_current", "non_finite", "over_speed",
                                       "encoder_stuck", "applied_over_torque"})
+#: a heartbeat's reasons that latch nothing new: the monitor stops only for this driver
+_OWN_REASONS = frozenset({"driver_latched", "awaiting_driver"})
+_PASSING_OR_OWN = MONITOR_PASSING_REASONS | _OWN_REASONS
 
 
 def stale_limit_s(rate_hz: float, periods: int = 15, floor_s: float = 0.02) -> float:
@@ -172,9 +176,9 @@ class GuardConfig:
                    self.current_margin * self.current_limit_a * self.torque_constant_nm_per_a)
 
 
-@dataclass(frozen=True)
-class GuardOutput:
-    """One period's output of :meth:`DriverGuard.step`."""
+class GuardOutput(NamedTuple):
+    """One period's output of :meth:`DriverGuard.step` (a named tuple: built every period,
+    it costs a fraction of a frozen dataclass's ``__init__``)."""
 
     knee_torque_nm: tuple[float, float]
     pinion_torque_nm: tuple[float, float]
@@ -278,11 +282,14 @@ class DriverGuard:
         self.heartbeat_seq = seq
         self.last_heartbeat_s = now_s
         self.monitor_level = int(level)
-        # the monitor's stop only because this driver is latched: nothing new to latch
-        own = set(reasons) <= {"driver_latched", "awaiting_driver"}
-        passing = (level == LEVEL_STOP_ASSIST and bool(MONITOR_PASSING_REASONS & set(reasons))
-                   and set(reasons) <= MONITOR_PASSING_REASONS | {"driver_latched",
-                                                                   "awaiting_driver"})
+        if reasons:
+            # the monitor's stop only because this driver is latched: nothing new to latch
+            rs = set(reasons)
+            own = rs <= _OWN_REASONS
+            passing = (level == LEVEL_STOP_ASSIST and bool(MONITOR_PASSING_REASONS & rs)
+                       and rs <= _PASSING_OR_OWN)
+        else:  # the heartbeat of every clean evaluation: the same result, no sets built
+            own, passing = True, False
         self.monitor_passing_stop = passing
         if level >= LEVEL_STOP_ASSIST and not own and not passing:
             actuator = level >= LEVEL_DE_ENERGISE and bool(
@@ -305,34 +312,43 @@ class DriverGuard:
         limit = self.config.stale_s
         # the heartbeat is judged once commands come (before, nothing is applied to hold)
         # and while torque can be applied
-        checks = [("heartbeat_lost", self.last_heartbeat_s
-                   if self.mode not in (GuardMode.RELEASED, GuardMode.OFF)
-                   and self.last_command_s is not None else None)]
+        mode = self.mode
+        self._stale("heartbeat_lost", self.last_heartbeat_s
+                    if mode is not GuardMode.RELEASED and mode is not GuardMode.OFF
+                    and self.last_command_s is not None else None, now_s, limit)
         if not self.finished:
-            checks += [("stale_command", self.last_command_s),
-                       ("stale_reference", self.last_reference_s)]
-        half = 0.5 / self.config.rate_hz
-        for name, t in checks:
-            if t is not None and not self.finished and now_s - t > self.max_age_s.get(name,
-                                                                               0.0):
-                self.max_age_s[name] = now_s - t
-            if t is None or now_s - t <= limit:
+            self._stale("stale_command", self.last_command_s, now_s, limit)
+            self._stale("stale_reference", self.last_reference_s, now_s, limit)
+
+    def _stale(self, name: str, t: float | None, now_s: float, limit: float) -> None:
+        """One watched input of :meth:`watchdog`, last seen at ``t`` (None: not armed)."""
+        if t is None:
+            if self._suspect:
                 self._suspect.pop(name, None)
-                continue
-            # seen stale at two calls half a period apart: after a stall of the process,
-            # the caller's timer may run before the inputs already queued are taken
-            first = self._suspect.setdefault(name, now_s)
-            if now_s - first >= half:
-                self.trip(now_s, name, False, f"{now_s - t:.3f} s old (limit {limit:.3f} s)")
+            return
+        age = now_s - t
+        if not self.finished and age > self.max_age_s.get(name, 0.0):
+            self.max_age_s[name] = age
+        if age <= limit:
+            if self._suspect:
+                self._suspect.pop(name, None)
+            return
+        # seen stale at two calls half a period apart: after a stall of the process,
+        # the caller's timer may run before the inputs already queued are taken
+        first = self._suspect.setdefault(name, now_s)
+        if now_s - first >= 0.5 / self.config.rate_hz:
+            self.trip(now_s, name, False, f"{age:.3f} s old (limit {limit:.3f} s)")
 
     def measured(self, now_s: float, current_a, winding_c=None) -> None:
         """What the drive measured after a step: trips at or over the current limit (and on a
         winding over its temperature limit)."""
-        lim = self.config.current_limit_a
-        c = [float(x) for x in current_a]
-        if any(not math.isfinite(x) or abs(x) >= lim for x in c):
-            self.trip(now_s, "over_current", True, f"{c[0]:.2f}, {c[1]:.2f} A (limit {lim:g} A)")
-        if winding_c is not None and any(float(w) >= self.config.winding_limit_c
+        cfg = self.config
+        lim = cfg.current_limit_a
+        c0, c1 = float(current_a[0]), float(current_a[1])
+        # NaN fails every comparison: not (abs(NaN) < lim) trips
+        if not (abs(c0) < lim and abs(c1) < lim and math.isfinite(c0) and math.isfinite(c1)):
+            self.trip(now_s, "over_current", True, f"{c0:.2f}, {c1:.2f} A (limit {lim:g} A)")
+        if winding_c is not None and any(float(w) >= cfg.winding_limit_c
                                          for w in winding_c):
             self.trip(now_s, "over_temperature", True,
                       f"winding at {max(winding_c):.1f} C")
@@ -410,18 +426,16 @@ class DriverGuard:
             mode = GuardMode.HOLD  # no assist while it holds, nothing latched
         if mode == GuardMode.HOLD and not encoder_ok:
             mode = GuardMode.OFF  # nothing to hold against
-        caps = []
-        for r in ratio:
-            r = abs(float(r))
-            cap = cfg.knee_torque_limit_nm
-            if math.isfinite(r) and r > 0:
-                cap = min(cap, cfg.pinion_cap_nm / r)
-            else:  # no valid ratio: the pinion limit cannot be carried to the knee
-                cap = 0.0
-            caps.append(cap)
+        # the two knees written out (plain floats; the same operations as a loop over them)
+        lim, pcap = cfg.knee_torque_limit_nm, cfg.pinion_cap_nm
+        r0, r1 = float(ratio[0]), float(ratio[1])
+        a0, a1 = abs(r0), abs(r1)
+        # no valid ratio: the pinion limit cannot be carried to the knee (cap 0)
+        cap0 = min(lim, pcap / a0) if math.isfinite(a0) and a0 > 0 else 0.0
+        cap1 = min(lim, pcap / a1) if math.isfinite(a1) and a1 > 0 else 0.0
         if mode == GuardMode.ASSIST:
             self.hold_q, self.scale = None, 1.0
-            tau = self.command_nm
+            t0, t1 = self.command_nm
         elif mode == GuardMode.HOLD:
             if self.hold_q is None:
                 self.hold_q = (float(q[0]), float(q[1]))
@@ -430,19 +444,23 @@ class DriverGuard:
                 self.scale = max(0.0, self.scale - 1.0 / (cfg.rate_hz * cfg.ramp_s))
             if self.scale <= 0.0:
                 mode = GuardMode.RELEASED
-                tau = (0.0, 0.0)
+                t0 = t1 = 0.0
             else:
-                tau = tuple(self.scale * (cfg.hold_kp_nm_per_rad * (h - float(x))
-                                          - cfg.hold_kd_nm_s_per_rad * float(v))
-                            for h, x, v in zip(self.hold_q, q, qd))
+                sc, kp, kd = self.scale, cfg.hold_kp_nm_per_rad, cfg.hold_kd_nm_s_per_rad
+                h0, h1 = self.hold_q
+                t0 = sc * (kp * (h0 - float(q[0])) - kd * float(qd[0]))
+                t1 = sc * (kp * (h1 - float(q[1])) - kd * float(qd[1]))
         else:
-            tau = (0.0, 0.0)
-        if mode in (GuardMode.OFF, GuardMode.STANDBY):
+            t0 = t1 = 0.0
+        if mode == GuardMode.OFF or mode == GuardMode.STANDBY:
             self.hold_q = None
-        knee = tuple(max(-c, min(c, float(t))) if math.isfinite(float(t)) else 0.0
-                     for t, c in zip(tau, caps))
-        pinion = tuple(k * float(r) if c > 0 else 0.0 for k, r, c in zip(knee, ratio, caps))
-        current = tuple(p / cfg.torque_constant_nm_per_a for p in pinion)
+        t0, t1 = float(t0), float(t1)
+        k0 = max(-cap0, min(cap0, t0)) if math.isfinite(t0) else 0.0
+        k1 = max(-cap1, min(cap1, t1)) if math.isfinite(t1) else 0.0
+        p0 = k0 * r0 if cap0 > 0 else 0.0
+        p1 = k1 * r1 if cap1 > 0 else 0.0
+        kt = cfg.torque_constant_nm_per_a
+        knee = (k0, k1)
         if self.residual is not None:
             # judged while assisting only, and once assist has run ``residual_settle_s``:
             # holding, released or off, the wearer's torque against the hold or on a limp
@@ -462,8 +480,8 @@ class DriverGuard:
         self.mode = mode
         if self.active:
             self.last_active_s = now_s
-        self.active = set()
-        return GuardOutput(knee, pinion, current, mode, tuple(caps))
+            self.active = set()
+        return GuardOutput(knee, (p0, p1), (p0 / kt, p1 / kt), mode, (cap0, cap1))
 
     # reset -----------------------------------------------------------------------------------
     def reset(self, now_s: float, monitor_ok: bool = False) -> tuple[bool, str]:

@@ -224,9 +224,13 @@ class MeasuredBalance:
         ``f^T (Q - Q^T) pr`` plus the root's terms, ``sum m y'' = m W_y pr + M b_y`` and
         ``sum m x = m W_x f + M x_root``: three fixed-size products per tick.
         """
+        return self._at(k, np.concatenate((knee_q_rad, knee_qd_rad_s)))
+
+    def _at(self, k: int, x) -> tuple[float, float]:
+        """:meth:`at_tick` of ``x`` (4,): the knee angles then the knee rates."""
         base, big, alpha2, KW, wx, rx, ry, i_alpha, lo, hi, bx, by = self._rows[k]
         n2 = alpha2.size
-        ang = base + big @ np.concatenate((knee_q_rad, knee_qd_rad_s))
+        ang = base + big @ x
         s = np.sin(ang[:2 * n2])
         f, fp = s[:n2], s[n2:]
         w = ang[2 * n2:]
@@ -249,12 +253,18 @@ class MeasuredBalance:
         if k is None:
             return measured_balance(self.body, self.gait, t_s, np.asarray(knee_q_rad, float),
                                     np.asarray(knee_qd_rad_s, float))
+        if type(knee_q_rad) is list and type(knee_qd_rad_s) is list:  # the loop's floats
+            return self._at(k, np.array(knee_q_rad + knee_qd_rad_s))
         return self.at_tick(k, np.asarray(knee_q_rad, float),
                             np.asarray(knee_qd_rad_s, float))
 
 
 def _floats(v) -> list[float]:
     """``v`` (a number, sequence or array) as a flat list of floats."""
+    t = type(v)
+    if (t is list or t is tuple) and len(v) == 2 and type(v[0]) is float \
+            and type(v[1]) is float:  # the loop's knee pairs: already plain floats
+        return v
     if isinstance(v, np.ndarray):
         return v.ravel().tolist() if v.dtype == np.float64 else \
             v.astype(float).ravel().tolist()

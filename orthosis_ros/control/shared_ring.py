@@ -32,6 +32,7 @@ it has caught up.
 from __future__ import annotations
 
 import os
+import struct
 
 import numpy as np
 
@@ -100,16 +101,34 @@ class SharedObservationRing:
         self.ints = mm[HEADER_SLOTS + self.capacity * self.width:].reshape(self.capacity, n_int)
         self.decimate_above = self.capacity // 2 if decimate_above is None else decimate_above
         self._head = int(self.hdr[_HEAD])  # the writer's own copy of head
+        # the writer's path: the row and its integer columns packed straight into the
+        # mapping (one call each; a numpy assignment from a tuple of 69 numbers cost about
+        # 17 us of a 1 kHz tick in situ). Native formats ('@'): each value is stored whole
+        # (memcpy of the converted value); the standard-size ones ('<') store byte by byte
+        self._buf = memoryview(mm).cast("B")
+        self._row_struct = struct.Struct(f"@{self.width}d")
+        self._int_struct = struct.Struct(f"@{n_int}q")
+        self._row0 = 8 * HEADER_SLOTS
+        self._int0 = 8 * (HEADER_SLOTS + self.capacity * self.width)
 
     # the writer -------------------------------------------------------------------------
     def put(self, row) -> None:
         """Store ``row`` (a sequence of ``width`` numbers) and publish it to the reader."""
         head = self._head
         i = head % self.capacity
-        self.rows[i] = row
-        if self.int_cols:
-            self.ints[i] = [row[c] for c in self.int_cols]
+        buf = self._buf
+        self._row_struct.pack_into(buf, self._row0 + 8 * self.width * i, *row)
+        cols = self.int_cols
+        if cols:
+            ints = [row[c] for c in cols]
+            try:
+                self._int_struct.pack_into(buf, self._int0 + 8 * len(cols) * i, *ints)
+            except struct.error:  # not integers (floats): numpy converts them, as before
+                self.ints[i] = ints
         self._head = head + 1
+        # last, one aligned 8-byte store (numpy's): the reader that sees it sees the row.
+        # Never struct's '<q', which writes the eight bytes one at a time: a reader then
+        # saw head 0 for a moment, and kept rows it should have dropped as torn
         self.hdr[_HEAD] = head + 1
 
     def close(self) -> None:

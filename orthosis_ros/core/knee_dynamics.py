@@ -94,6 +94,7 @@ class MeasuredKneeDynamics:
         m, inertia = segment_inertia(body)
         g = body.gravity_m_s2
         nseg = len(SEGMENTS)
+        self._last_rows = None  # (key, A, c) of the last knee_rows call
         self._cases = {}
         self._world = {}
         self._m, self._inertia, self._g = m, inertia, g
@@ -334,10 +335,29 @@ class MeasuredKneeDynamics:
         ``A`` negative; the simulated plant integrates with the inertia alone.
 
         Folded (:meth:`_fold_rows`): the same equations as :meth:`_knee_rows_unfolded`.
+
+        The last call's rows are kept: a call at the same tick and the same knees (bit for
+        bit) returns them again, read-only. In the control loop the driver's motion check
+        asks for the rows at the encoders' reading and the plant at its state, the same
+        numbers without sensor faults: one evaluation a tick instead of two.
         """
+        q = knee_q_rad.tolist() if type(knee_q_rad) is np.ndarray else list(knee_q_rad)
+        qd = knee_qd_rad_s.tolist() if type(knee_qd_rad_s) is np.ndarray \
+            else list(knee_qd_rad_s)
+        key = (k, couple_slope, *q, *qd)
+        last = self._last_rows
+        if last is not None and last[0] == key:
+            return last[1], last[2]
+        A, c = self._knee_rows(k, q + qd, couple_slope)
+        A.flags.writeable = c.flags.writeable = False
+        self._last_rows = (key, A, c)
+        return A, c
+
+    def _knee_rows(self, k: int, x, couple_slope: bool) -> tuple[NDArray, NDArray]:
+        """:meth:`knee_rows` of ``x`` (4,): the knee angles then the knee rates."""
         base, big, alpha2, d2, T, weights, e0, e12, alpha2_ref, e0_ref, gvec = self._fast[k]
         n2 = 2 * len(SEGMENTS)
-        ang = base + big @ np.concatenate((knee_q_rad, knee_qd_rad_s))
+        ang = base + big @ np.array(x, dtype=float)
         s = np.sin(ang[:2 * n2])  # [cos; sin] then [-sin; cos] (see _fold_rows)
         f, fp = s[:n2], s[n2:]
         w2 = ang[2 * n2:]
