@@ -793,12 +793,13 @@ def test_loop_node_parameters_services_and_lifecycle(leased_domain):
 
 # --- the loop process under outside injectors -------------------------------------------------
 
-def _loop_process(tmp_path, env, **extra):
-    """The control_loop node in its own process (100 Hz, the gait started by the caller)."""
+def _loop_process(tmp_path, env, rate_hz=100.0, **extra):
+    """The control_loop node in its own process (100 Hz unless given; the gait started by the
+    caller)."""
     from argparse import Namespace
 
     from orthosis_ros.commands import bringup_config
-    ov = bringup_config.overrides(Namespace(rate_hz=100.0, cycle_time_s=8.0, cycles=0,
+    ov = bringup_config.overrides(Namespace(rate_hz=rate_hz, cycle_time_s=8.0, cycles=0,
                                             assist_level=1.0, mode="loop"))
     path = bringup_config.loop_params_file(str(REPO_ROOT / "config" / "controller.yaml"), ov,
                                            str(tmp_path / "control_loop.yaml"))
@@ -901,6 +902,55 @@ def test_sigstop_of_the_loop_process_is_an_overrun_fault_latched_and_reset(tmp_p
         probe.spin(lambda: False, 1.5)  # the guard's own reset hold-off (1 s)
         assert probe.status[-1][c["latched"]] == 0.0
         assert probe.status[-1][c["mode"]] == float(GuardMode.ASSIST)
+    finally:
+        probe.close()
+        _stop(proc)
+
+
+def _stop_for(pid: int, seconds: float) -> None:
+    """SIGSTOP ``pid``, SIGCONT it ``seconds`` later (busy-waited: a sleep may overshoot)."""
+    os.kill(pid, signal.SIGSTOP)
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+    os.kill(pid, signal.SIGCONT)
+
+
+@pytest.mark.flaky(reruns=2)
+def test_sigstop_at_1_khz_trips_past_20_ms_not_at_15(tmp_path, env):
+    """The overrun fault's 20 ms floor, from outside, at 1 kHz (overrun_fault_periods 10: 10
+    periods are 10 ms). A SIGSTOP of the loop's process for 15 ms: the tick after SIGCONT
+    starts 14-20 ms late and is no fault (the loop runs on, OK). For 40 ms: a latched
+    STOP_ASSIST stale_input. (A loaded machine can stall the process past 20 ms on its own:
+    then the first check fails, and the test reruns.)"""
+    rclpy = pytest.importorskip("rclpy")
+    proc = _loop_process(tmp_path, env, rate_hz=1000.0, autostart="true")
+    probe = _Probe(rclpy)
+
+    def stats():
+        return json.loads(probe.call("/control_loop/loop_stats").message)
+    try:
+        assert probe.call("gait/start", timeout_s=120.0).success
+        assert probe.spin(lambda: len(probe.beats) >= 500, 60.0), proc.stderr
+        before = stats()
+        assert before["overrun_faults"] == 0 and before["max_lateness_s"] < 0.013, before
+        _stop_for(proc.pid, 0.015)
+        n = len(probe.beats)
+        assert probe.spin(lambda: len(probe.beats) >= n + 300, 20.0)
+        after = stats()
+        # the stop was seen (the tick after it started late by about the stop's length) ...
+        assert 0.013 <= after["max_lateness_s"] < 0.020, after
+        # ... and is no fault: the loop assists on
+        assert after["overrun_faults"] == 0 and after["safety_events"] == [], after
+        assert all(b.level == 0 for b in probe.beats[n:])
+        _stop_for(proc.pid, 0.040)
+        assert probe.spin(lambda: any(b.level >= 2 for b in probe.beats[n:]), 20.0)
+        tripped = next(b for b in probe.beats[n:] if b.level >= 2)
+        assert tripped.latched and "stale_input" in tripped.reasons
+        last = stats()
+        assert last["max_lateness_s"] >= 0.035 and last["overrun_faults"] >= 1, last
+        assert "STOP_ASSIST:stale_input" in last["safety_events"]
+        assert last["observer_events_dropped"] == 0
     finally:
         probe.close()
         _stop(proc)

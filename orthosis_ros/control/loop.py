@@ -29,8 +29,9 @@ No topic lies between the parts. What a tick produced goes to an :class:`Observa
 Timing: :class:`DeadlineTimer` sleeps to ``t0 + k * period`` (computed from the start, never
 accumulated) and counts the periods it wakes too late for; the ticks of missed deadlines are
 skipped, as rcl timers skip slots, and the gait advances one tick per run tick. A wake-up more
-than ``overrun_fault_periods`` periods late is a fault: it is evaluated as a stale input
-(STOP_ASSIST, latched, escalating as the monitor's stale trips do).
+than ``overrun_fault_periods`` periods late, and never less than :data:`OVERRUN_FLOOR_S`
+(20 ms) late, is a fault (:func:`overrun_limit_s`, issue 15's stale-input rule): it is
+evaluated as a stale input (STOP_ASSIST, latched, escalating as the monitor's stale trips do).
 """
 
 from __future__ import annotations
@@ -40,11 +41,25 @@ import math
 import time
 from typing import Callable, NamedTuple
 
+from .driver_guard import stale_limit_s
 from .safety import SafetyLevel, SafetyLogic
 
 __all__ = ["DeadlineTimer", "ObservationRing", "ControlLoop", "ROW_FIELDS", "COL",
            "INT_COLS",
-           "SafetyEvent", "safety_state_string"]
+           "SafetyEvent", "safety_state_string", "OVERRUN_FLOOR_S", "overrun_limit_s"]
+
+#: a tick this late or less is never an overrun fault (s), whatever the rate: the floor of
+#: issue 15's stale-input rule ("within 20 periods, and never less than 20 ms"), the driver
+#: guard's own stale-command floor (``GuardConfig.stale_floor_s``). At 1 kHz it is 20
+#: periods, where ``overrun_fault_periods`` 10 alone tripped on 10-16 ms stalls of a loaded
+#: machine; README, "Control loop mode", argues it from the wearer's side
+OVERRUN_FLOOR_S = 0.02
+
+
+def overrun_limit_s(rate_hz: float, periods: int) -> float:
+    """Lateness (s) beyond which a tick is an overrun fault: ``periods`` periods, never less
+    than :data:`OVERRUN_FLOOR_S`."""
+    return stale_limit_s(rate_hz, periods, OVERRUN_FLOOR_S)
 
 #: columns of an observation row (float64), in order
 ROW_FIELDS = (
@@ -86,15 +101,19 @@ def safety_state_string(level: SafetyLevel, reasons) -> str:
 
 
 
-def _reading(delivered) -> tuple[tuple, int]:
-    """The observation row's reading fields of the newest delivered measurement (and its
-    stamp), or :data:`_NO_READING` and -1 when the step delivered none."""
+def _reading(delivered) -> tuple[tuple, int, tuple | None]:
+    """The observation row's reading fields of the newest delivered measurement, its stamp
+    and its angles, rates and currents as lists of floats; :data:`_NO_READING`, -1 and None
+    when the step delivered none."""
     if not delivered:
-        return _NO_READING, -1
+        return _NO_READING, -1, None
     m = delivered[-1]
-    (q0, q1), (v0, v1) = m.q_rad.tolist(), m.qd_rad_s.tolist()
-    (d0, d1), (c0, c1) = m.device_nm.tolist(), m.current_a.tolist()
-    return (float(len(delivered)), q0, q1, v0, v1, d0, d1, c0, c1), m.stamp_ns
+    q, qd = m.q_rad.tolist(), m.qd_rad_s.tolist()
+    d0, d1 = (float(x) for x in m.device_nm)
+    cur = [float(x) for x in m.current_a]
+    return (float(len(delivered)), q[0], q[1], qd[0], qd[1], d0, d1, cur[0], cur[1]), \
+        m.stamp_ns, (q, qd, cur)
+
 
 class SafetyEvent(NamedTuple):
     """A ``safety/state`` (and ``/diagnostics``) to send after tick ``k``: the state text, the
@@ -243,8 +262,10 @@ class ControlLoop:
         self.events: collections.deque[SafetyEvent] = collections.deque(maxlen=4096)
         self.log: list[str] = []  # latched trips and resets, as the monitor's events
         self.last_state, self.last_state_time = None, -math.inf
+        self._state_key, self._state_text = None, ""  # the last state's text, made once
         self.last_diag_state, self.last_diag_time = None, -math.inf
         self.overrun_faults = 0
+        self._overrun_key, self._overrun_s = None, math.inf  # overrun_limit_s, cached
         self.tick_to_command_s = math.nan  # of the last tick run
         self.last_tick = None  # the gait's last tick (the phase held after it finished)
         self.finished_ticks = 0  # ticks run since the gait finished
@@ -305,11 +326,11 @@ class ControlLoop:
         delivered = drive.step(tick.t_cycle_s, now, stamp_ns)
         # 4. safety
         self.torque = (tau_r, tau_l)
-        ev = self._evaluate(tick, delivered, lateness_s, skipped, now)
+        meas, meas_stamp, floats = _reading(delivered)
+        ev = self._evaluate(tick, floats, meas_stamp, lateness_s, skipped, now)
         status = drive.status(now)
         # observation row: one tuple (ROW_FIELDS)
         self.tick_to_command_s = t_command - t_start
-        meas, meas_stamp = _reading(delivered)
         self.ring.put((*tick, *out, tau_r, tau_l, pin_r, pin_l, compute_us,
                        1.0 if enabled else 0.0, *status[:8], *meas, *ev, lateness_s,
                        self.tick_to_command_s, stamp_ns, meas_stamp, *status[8:], 0.0))
@@ -331,45 +352,50 @@ class ControlLoop:
                         self.reset_count)
         delivered = drive.step(tick.t_cycle_s, now, stamp_ns)
         self.torque = (0.0, 0.0)  # no command
-        ev = self._evaluate(tick, delivered, lateness_s, skipped, now)
+        meas, meas_stamp, floats = _reading(delivered)
+        ev = self._evaluate(tick, floats, meas_stamp, lateness_s, skipped, now)
         status = drive.status(now)
         self.tick_to_command_s = math.nan
-        meas, meas_stamp = _reading(delivered)
         nan = math.nan
         self.ring.put((*tick, *((nan,) * 17), 0.0, 0.0, 0.0, 0.0, nan, 0.0, *status[:8],
                        *meas, *ev, lateness_s, nan, stamp_ns, meas_stamp, *status[8:], 1.0))
         return True
 
-    def _evaluate(self, tick, delivered, lateness_s: float, skipped: int, now: float):
-        """The safety evaluation of this tick (the monitor's, on the reading delivered now);
-        sets the level the next tick obeys. Returns (evaluated, zmp, dbm, level)."""
+    def _evaluate(self, tick, floats, stamp_ns: int, lateness_s: float, skipped: int,
+                  now: float):
+        """The safety evaluation of this tick (the monitor's, on the reading delivered now:
+        ``floats`` its angles, rates and currents as lists, None for no reading; ``stamp_ns``
+        its stamp); sets the level the next tick obeys. Returns (evaluated, zmp, dbm, level).
+        """
         p = self.p
-        n_stale = p["stale_periods"]
         period = 1.0 / self.clock.rate_hz
         stale = []
-        overrun = lateness_s > p["overrun_fault_periods"] * period
+        periods = p["overrun_fault_periods"]
+        if periods != self._overrun_key:  # the parameter may be set while the loop runs
+            self._overrun_key = periods
+            self._overrun_s = overrun_limit_s(self.clock.rate_hz, periods)
+        overrun = lateness_s > self._overrun_s
         if overrun:
             self.overrun_faults += 1
             stale.append("loop_overrun")
         zmp = dbm = math.nan
-        m = delivered[-1] if delivered else None
-        if m is not None:
+        if floats is not None:
             self.ticks_since_reading = 0
-            q, qd = m.q_rad, m.qd_rad_s
-            self.current = m.current_a
-            ql, qdl = q.tolist(), qd.tolist()
-            finite = all(math.isfinite(x) for x in ql + qdl)
-            self.knee_q, self.knee_qd = (ql, qdl) if finite else (None, None)
+            q, qd, cur = floats
+            self.current = cur
+            isf = math.isfinite
+            finite = isf(q[0]) and isf(q[1]) and isf(qd[0]) and isf(qd[1])
+            self.knee_q, self.knee_qd = (q, qd) if finite else (None, None)
             if finite:
                 zmp, dbm = self.balance(tick.t_cycle_s, q, qd)
             conds = self.safety.conditions(
                 dbm_m=None if math.isnan(dbm) else dbm, knee_q_rad=q, knee_qd_rad_s=qd,
-                knee_torque_nm=self.torque, motor_current_a=self.current, stale=bool(stale))
-            age = (skipped + 1) * period if stale else math.nan
+                knee_torque_nm=self.torque, motor_current_a=cur, stale=overrun)
+            age = (skipped + 1) * period if overrun else math.nan
         else:
             if self.ticks_since_reading is not None:
                 self.ticks_since_reading += 1 + skipped
-                if self.ticks_since_reading > n_stale:
+                if self.ticks_since_reading > p["stale_periods"]:
                     stale.append("joint_states")
             if not stale:  # nothing to evaluate this tick (a reading held back or dropped)
                 self._repeat_heartbeat(tick.k, now)
@@ -377,7 +403,7 @@ class ControlLoop:
             conds = self.safety.conditions(stale=True)
             age = (self.ticks_since_reading or 0) * period if "joint_states" in stale \
                 else (skipped + 1) * period
-        self._update(tick.k, conds, dbm, tuple(stale), age, m.stamp_ns if m else -1, now)
+        self._update(tick.k, conds, dbm, tuple(stale) if stale else (), age, stamp_ns, now)
         return (1.0, zmp, dbm, float(self.level))
 
     def _repeat_heartbeat(self, k: int, now: float) -> None:
@@ -396,21 +422,24 @@ class ControlLoop:
         ``driver_latched`` while the guard is latched and the safety logic is not (not in the
         heartbeat's reasons: the guard latches nothing new for its own latch)."""
         logic, p = self.safety, self.p
-        hb_reasons = tuple(reasons)
+        hb_reasons = reasons = tuple(reasons)
         if self.drive.guard.latched and not logic.latched:
             level = max(level, SafetyLevel.STOP_ASSIST)
-            reasons = tuple(reasons) + ("driver_latched",)
+            reasons = reasons + ("driver_latched",)
         self.hb_level, self.hb_reasons = level, hb_reasons
-        state = safety_state_string(level, reasons)
+        key = (level, reasons)
+        if key != self._state_key:  # the text of each state once (the same state each tick)
+            self._state_key, self._state_text = key, safety_state_string(level, reasons)
+        state = self._state_text
         self.level = level
-        self.assist_enabled = level in (SafetyLevel.OK, SafetyLevel.WARN)
+        self.assist_enabled = level == SafetyLevel.OK or level == SafetyLevel.WARN
         self.last_state, self.last_state_time = state, now
         send_diag = state != self.last_diag_state \
             or now - self.last_diag_time >= p["diagnostics_period_s"]
         if send_diag:
             self.last_diag_state, self.last_diag_time = state, now
         # the heartbeat on every evaluation: the driver's deadman needs it each period
-        self.events.append(SafetyEvent(k, state, level, tuple(reasons), dbm, stale,
+        self.events.append(SafetyEvent(k, state, level, reasons, dbm, stale,
                                        age_s if stale else math.nan, stamp_ns, send_diag,
                                        int(level), hb_reasons, bool(logic.latched),
                                        self.reset_count))
@@ -421,7 +450,8 @@ class ControlLoop:
         level = logic.update(conds, now)
         if logic.latched != before:
             self.log.append(safety_state_string(logic.latched, logic.latched_reasons))
-        reasons = logic.latched_reasons if logic.latched else tuple(sorted(conds))
+        reasons = logic.latched_reasons if logic.latched else \
+            (tuple(sorted(conds)) if conds else ())
         self._level_of(level, reasons, k, now, dbm, stale, age_s, stamp_ns)
 
     def reset_safety(self) -> tuple[bool, str]:

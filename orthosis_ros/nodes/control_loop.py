@@ -52,6 +52,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 import sys
 import threading
 import time
@@ -110,10 +111,16 @@ LOOP_SPECS = {
     "run_token": gait_phase.SPECS["run_token"],
     "autostart": ParamSpec(False, "configure and activate at start-up"),
     "overrun_fault_periods": ParamSpec(
-        10, "a tick starting more than this many periods late is a fault (stale input)",
-        1, 1000),
+        10, "a tick starting more than this many periods late, and more than 20 ms late, "
+        "is a fault (stale input; the floor of the stale-input rule)", 1, 1000),
     "publish_period_s": ParamSpec(0.005, "the observations are published this often (s)",
                                   0.0005, 0.1),
+    "event_period_s": ParamSpec(
+        0.01, "with observer: process, this node's own timer runs this often (s): it sends "
+        "the safety events to the observer process (safety/state), the idle heartbeat, the "
+        "diagnostics and gait/finished, and swaps a built design in; never faster than "
+        "publish_period_s. Observation only: the loop's guard takes each heartbeat in-process",
+        0.0005, 0.1, True),
     "observation_depth": ParamSpec(
         1000, "history depth of each observation publisher (reliable): how many messages a "
         "slow subscriber may fall behind before it loses one", 1, 100000, True),
@@ -317,6 +324,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         # lateness, tick to command, tick (s), deadline from the start (s), deadlines skipped
         self.timing = np.zeros((n, 5))
         self.n_timed = 0
+        self.max_lateness_s = 0.0
         return TransitionCallbackReturn.SUCCESS
 
     def _make_interface(self) -> None:
@@ -360,6 +368,11 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         ]
         period = self.p["loop"]["publish_period_s"]
         self.rows_per_publish = max(1, int(round(4 * period * self.p["loop"]["rate_hz"])))
+        if lp["observer"] == "process":
+            # the rows are the observer's: this timer sends only the events (batched) and
+            # the node's own low-rate work; each wake of the executor costs the main thread
+            # about 0.2 ms of CPU (rclpy's wait set), which it shares with the loop thread
+            period = max(period, lp["event_period_s"])
         self.pub_timer = self.create_timer(period, self.publish)
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
@@ -439,6 +452,9 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         stop, timing = self.stop_flag, self.timing
         perf, wall = time.perf_counter, time.time_ns
         size = timing.shape[0]
+        # each tick's timing packed straight into the array's memory (a numpy assignment
+        # from a tuple costs several us of the tick when it runs after a sleep)
+        pack, buf = struct.Struct("@5d").pack_into, memoryview(timing).cast("B")
         timer.start()
         while not stop.is_set():
             deadline, late, skipped = timer.wait()
@@ -447,10 +463,11 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
             with lock:
                 ran = loop.step(stamp, late, skipped, t_start)
             if ran:
-                i = self.n_timed % size
-                timing[i] = (late, loop.tick_to_command_s, perf() - t_start,
-                             deadline - timer.t0, skipped)
+                pack(buf, 40 * (self.n_timed % size), late, loop.tick_to_command_s,
+                     perf() - t_start, deadline - timer.t0, skipped)
                 self.n_timed += 1
+                if late > self.max_lateness_s:
+                    self.max_lateness_s = late
 
     def stats(self) -> dict:
         """Ticks, missed deadlines, overrun faults, observation rows dropped (and why)."""
@@ -465,6 +482,10 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
                 "observations_decimated": ring.decimated if ring else 0,
                 "observations_before_observer": getattr(ring, "skipped", 0) if ring else 0,
                 "observer": self.observer_state(),
+                # safety events never sent to a dead or stuck observer (the oldest dropped)
+                "observer_events_dropped": getattr(self, "events_dropped", 0),
+                # the latest a tick has started after its deadline (s), since configure
+                "max_lateness_s": getattr(self, "max_lateness_s", 0.0),
                 "safety_events": list(loop.log) if loop else []}
 
     def _write_stats(self) -> None:

@@ -79,7 +79,9 @@ class LoopObservation:
                 out.append(events.popleft())
             if out:
                 self.last_hb_pub = now
-            elif now - self.last_hb_pub >= self.p["safety_monitor"]["heartbeat_period_s"]:
+            # (within half a timer period: the timer's own jitter would skip a beat)
+            elif now - self.last_hb_pub >= self.p["safety_monitor"]["heartbeat_period_s"] \
+                    - 0.5 * self.pub_timer.timer_period_ns * 1e-9:
                 out.append(self._idle_heartbeat(self.ring.head - 1))
                 self.last_hb_pub = now
             if out:
