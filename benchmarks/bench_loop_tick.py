@@ -1,7 +1,8 @@
 """Profile one control-loop tick part by part, and the observation publisher per row.
 
 Run: ``source scripts/env.sh; .venv/bin/python benchmarks/bench_loop_tick.py [--rate 1000]
-[--ticks 20000] [--profile]``.
+[--ticks 20000] [--profile]``, or ``... --alone [--seconds 10] [--priority 10] [--compare REF
+--rounds 3]``.
 
 The loop is the ``control_loop`` node's own (configured through its lifecycle on bringup's
 parameters for ``--mode loop``, in a leased ROS domain, no thread started): this process calls
@@ -20,6 +21,21 @@ deadline, so what is measured is the tick's work without the sleep. Figures:
   subscribes to are skipped) and, with ``--recorder``, with a recorder process subscribed to
   every topic (serialisation and the rcl/DDS publish of each message).
 
+``--alone``: the node's own loop thread in situ, with nothing else in the process. The node
+is configured and activated as bringup runs it (the observer process started, the ring in
+shared memory), but this process's main thread only sleeps: no executor spins, so no timer,
+service or publisher of the node runs beside the loop thread. The loop thread sleeps to its
+deadlines at the rate (SCHED_FIFO ``--priority`` if given) for ``--seconds``; measured: its
+CPU per tick run (``/proc/self/task/<tid>/schedstat``, ns), the process's CPU as a share of a
+core, ticks run and missed periods. That is the cost of a tick after a sleep (cold caches and
+branch predictors), which back-to-back ticks do not show. A bare sleep loop at the same
+rate and priority runs in the same process first (its CPU per wake-up: the floor).
+
+``--compare REF``: the same ``--alone`` measurement on the package at ``REF`` (a checkout of
+the reference commit, such as ``git archive main | tar -x -C REF``) and on this tree,
+interleaved for ``--rounds`` rounds, one process each; prints each pair and the ratio
+this / reference (CPU per tick), with the load average of each run.
+
 The machine is shared: medians are printed beside the means, and the load average.
 """
 
@@ -37,8 +53,19 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "benchmarks"))
+
+
+def _code_root(argv) -> Path:
+    """The package measured: ``--repo PATH`` (the reference of ``--compare``) or this tree."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--repo" in argv:
+        return Path(argv[argv.index("--repo") + 1]).resolve()
+    return REPO
+
+
+CODE = _code_root(None)
+sys.path.insert(0, str(CODE))
+sys.path.insert(0, str(CODE / "benchmarks"))
 
 
 def _wrap(store: dict, label: str, obj, name: str):
@@ -152,6 +179,154 @@ def start_recorder(node):
     return proc
 
 
+def _task_cpu_ns(tid: int) -> int:
+    """CPU time (ns) of thread ``tid`` of this process so far (its schedstat)."""
+    with open(f"/proc/self/task/{tid}/schedstat") as f:
+        return int(f.read().split()[0])
+
+
+def _process_cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def bare_sleep_loop(rate_hz: float, seconds: float) -> dict:
+    """A bare Python loop sleeping to absolute deadlines in this thread: CPU per wake-up."""
+    period = 1.0 / rate_hz
+    n = int(rate_hz * seconds)
+    mono = time.monotonic
+    c0, t0 = time.thread_time_ns(), mono()
+    late = 0
+    for k in range(n):
+        deadline = t0 + (k + 1) * period
+        wait = deadline - mono()
+        if wait > 0:
+            time.sleep(wait)
+        if mono() - deadline > period:
+            late += 1
+    return {"cpu_us_per_wake": (time.thread_time_ns() - c0) / n / 1e3,
+            "missed_pct": 100.0 * late / n}
+
+
+PARTS = [("gait clock", "loop.clock", "tick"),
+         ("guard heartbeat", "guard", "heartbeat"),
+         ("assist controller", "loop.controller", "tick"),
+         ("drive step", "drive", "step"),
+         ("  guard step", "guard", "step"),
+         ("  plant", "drive.plant", "step"),
+         ("  thermal", "drive", "thermal"),
+         ("  sensors read", "drive.sensors", "read"),
+         ("safety evaluation", "loop", "_evaluate"),
+         ("  measured ZMP/DBM", "loop", "balance"),
+         ("  conditions", "loop.safety", "conditions"),
+         ("  update and level", "loop", "_update"),
+         ("driver status", "drive", "status"),
+         ("observation hand-off", "loop.ring", "put"),
+         ("whole step", "loop", "step")]
+
+
+def _parts_of(node) -> list:
+    loop = node.loop
+    objs = {"loop": loop, "loop.clock": loop.clock, "loop.controller": loop.controller,
+            "drive": loop.drive, "guard": loop.drive.guard, "drive.plant": loop.drive.plant,
+            "drive.sensors": loop.drive.sensors, "loop.safety": loop.safety,
+            "loop.ring": loop.ring}
+    return [(label, objs[o], name) for label, o, name in PARTS]
+
+
+def alone(rate_hz: float, seconds: float, priority: int, observer: str,
+          parts: bool = False) -> dict:
+    """The node's loop thread at ``rate_hz`` with nothing else running in this process (see
+    the module notes): CPU per tick run, process CPU share, missed periods."""
+    if priority > 0:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    try:
+        floor = bare_sleep_loop(rate_hz, min(seconds, 5.0))
+    finally:
+        if priority > 0:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    node = make_node(rate_hz, observer)
+    node.p["loop"]["realtime_priority"] = priority
+    from orthosis_ros.nodes.control_loop import LOOP_THREAD_NAME
+    store: dict[str, list] = {}
+    restore = [_wrap(store, *part) for part in _parts_of(node)] if parts else []
+    try:
+        node.trigger_activate()
+        time.sleep(1.0)  # warm-up
+        tid = next(int(t) for t in os.listdir("/proc/self/task")
+                   if open(f"/proc/self/task/{t}/comm").read().strip() == LOOP_THREAD_NAME)
+        w0, c0, p0, n0 = time.monotonic(), _task_cpu_ns(tid), _process_cpu_s(), node.n_timed
+        m0 = node.timer.missed
+        time.sleep(seconds)
+        w1, c1, p1, n1 = time.monotonic(), _task_cpu_ns(tid), _process_cpu_s(), node.n_timed
+        m1 = node.timer.missed
+        node.trigger_deactivate()
+    finally:
+        for undo in reversed(restore):
+            undo()
+        node.destroy_node()
+    ticks = n1 - n0
+    return {"code": str(CODE), "rate_hz": rate_hz, "priority": priority, "observer": observer,
+            "ticks": ticks, "ticks_per_s": ticks / (w1 - w0),
+            "thread_us_per_tick": (c1 - c0) / max(ticks, 1) / 1e3,
+            "thread_cores": (c1 - c0) / 1e9 / (w1 - w0),
+            "process_cores": (p1 - p0) / (w1 - w0),
+            "missed_pct": 100.0 * (m1 - m0) / max(ticks + m1 - m0, 1),
+            "overrun_faults": node.loop.overrun_faults if node.loop else -1,
+            "bare_us_per_wake": floor["cpu_us_per_wake"],
+            "bare_missed_pct": floor["missed_pct"],
+            "load": os.getloadavg()[0],
+            "parts_us": {k: [float(np.median(v)) / 1e3, float(np.mean(v)) / 1e3]
+                         for k, v in store.items()}}
+
+
+def _alone_line(r: dict) -> str:
+    return (f"load {r['load']:5.2f} | loop thread {r['thread_us_per_tick']:6.1f} us/tick "
+            f"({r['thread_cores']:.3f} core), process {r['process_cores']:.3f} core, "
+            f"{r['ticks_per_s']:.0f} ticks/s, missed {r['missed_pct']:.2f} % | bare sleep "
+            f"loop {r['bare_us_per_wake']:.1f} us/wake, missed {r['bare_missed_pct']:.2f} %")
+
+
+def compare(args) -> int:
+    """``--alone`` on the reference and on this tree, interleaved, one process each."""
+    import json
+    import subprocess
+    ref = Path(args.compare).resolve()
+    print(f"bench_loop_tick --alone --compare: {args.rate:g} Hz, {args.seconds:g} s per run, "
+          f"priority {args.priority}, observer {args.observer}, {args.rounds} rounds; "
+          f"reference {ref}, this tree {REPO}; load average "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    rows = []
+    for rnd in range(args.rounds):
+        pair = {}
+        for label, root in (("reference", ref), ("this", REPO)):
+            env = dict(os.environ)
+            env["PYTHONPATH"] = str(root) + (":" + env["PYTHONPATH"] if env.get("PYTHONPATH")
+                                             else "")
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--alone", "--json",
+                   "--repo", str(root), "--rate", str(args.rate), "--seconds",
+                   str(args.seconds), "--priority", str(args.priority), "--observer",
+                   args.observer]
+            out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=root)
+            line = [x for x in out.stdout.splitlines() if x.startswith("{")]
+            if out.returncode != 0 or not line:
+                print(f"round {rnd + 1} {label}: failed (status {out.returncode}): "
+                      f"{out.stderr.strip().splitlines()[-1:]}")
+                return 1
+            pair[label] = json.loads(line[-1])
+            print(f"round {rnd + 1} {label:9s} {_alone_line(pair[label])}")
+        ratio = pair["this"]["thread_us_per_tick"] / pair["reference"]["thread_us_per_tick"]
+        pratio = pair["this"]["process_cores"] / pair["reference"]["process_cores"]
+        print(f"round {rnd + 1} this / reference: loop thread CPU per tick {ratio:.2f}x, "
+              f"process CPU {pratio:.2f}x")
+        rows.append((ratio, pratio))
+    r = np.array(rows)
+    print(f"median this / reference over {len(rows)} rounds: loop thread CPU per tick "
+          f"{np.median(r[:, 0]):.2f}x, process CPU {np.median(r[:, 1]):.2f}x; load average at "
+          f"end {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rate", type=float, default=1000.0, help="loop rate (Hz)")
@@ -160,12 +335,45 @@ def main(argv=None) -> int:
     ap.add_argument("--recorder", action="store_true",
                     help="also measure the publisher with a recorder process subscribed to "
                          "every topic (orthosis_ros.nodes.recorder, as bench_nodes runs it)")
+    ap.add_argument("--alone", action="store_true",
+                    help="the node's loop thread sleeping to its deadlines with nothing else "
+                         "in the process: CPU per tick in situ")
+    ap.add_argument("--seconds", type=float, default=10.0, help="--alone: measured seconds")
+    ap.add_argument("--priority", type=int, default=0,
+                    help="--alone: SCHED_FIFO priority of the loop thread (0: normal)")
+    ap.add_argument("--observer", choices=("process", "thread"), default="process",
+                    help="--alone: the node's observer parameter (default: as bringup)")
+    ap.add_argument("--parts", action="store_true",
+                    help="--alone: also time each part in situ (wall clock; each wrapped)")
+    ap.add_argument("--compare", metavar="REF",
+                    help="--alone on the package at REF and on this tree, interleaved")
+    ap.add_argument("--rounds", type=int, default=3, help="--compare: rounds")
+    ap.add_argument("--repo", help=argparse.SUPPRESS)  # the package measured (--compare)
+    ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.compare:
+        return compare(args)
     from orthosis_ros.ros.domain_leases import lease_domain
     domain, lock = lease_domain()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     import rclpy
+    if args.alone:
+        try:
+            r = alone(args.rate, args.seconds, args.priority, args.observer, args.parts)
+        finally:
+            rclpy.try_shutdown()
+            lock.close()
+        if args.json:
+            import json
+            print(json.dumps(r))
+        else:
+            print(f"bench_loop_tick --alone: {args.rate:g} Hz, {args.seconds:g} s, priority "
+                  f"{args.priority}, observer {args.observer}, {os.cpu_count()} CPUs")
+            print(_alone_line(r))
+            for label, (p50, mean) in r["parts_us"].items():
+                print(f"  {label:24s} wall p50 {p50:7.2f} us, mean {mean:7.2f} us (in situ)")
+        return 0
     print(f"bench_loop_tick: {os.cpu_count()} CPUs, load average "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; {args.rate:g} Hz, "
           f"{args.ticks} ticks per measurement")
