@@ -79,7 +79,7 @@ from ..core.gait import load_gait
 from ..ros import topics
 from ..ros.graph import add_connections_service
 from ..ros.params import ParamSpec, config_path, declare_all
-from ..ros.spin import run_node
+from ..ros.spin import LOOP_THREAD_NAME, name_thread, run_node
 from ..ros.takeup import DesignTakeUp, build_pinion_columns, knee_inputs, with_pinion_columns
 from ..ros.topics import DESIGN_TOPIC, design_qos
 from ..sim.plant import KneePlant, MotorConfig, winding_step
@@ -116,11 +116,9 @@ LOOP_SPECS = {
     "publish_period_s": ParamSpec(0.005, "the observations are published this often (s)",
                                   0.0005, 0.1),
     "event_period_s": ParamSpec(
-        0.01, "with observer: process, this node's own timer runs this often (s): it sends "
-        "the safety events to the observer process (safety/state), the idle heartbeat, the "
-        "diagnostics and gait/finished, and swaps a built design in; never faster than "
-        "publish_period_s. Observation only: the loop's guard takes each heartbeat in-process",
-        0.0005, 0.1, True),
+        0.01, "observer: process: this node's timer (s; not under publish_period_s): the "
+        "safety events to the observer, diagnostics, gait/finished, design swap", 0.0005, 0.1,
+        True),
     "observation_depth": ParamSpec(
         1000, "history depth of each observation publisher (reliable): how many messages a "
         "slow subscriber may fall behind before it loses one", 1, 100000, True),
@@ -368,11 +366,8 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         ]
         period = self.p["loop"]["publish_period_s"]
         self.rows_per_publish = max(1, int(round(4 * period * self.p["loop"]["rate_hz"])))
-        if lp["observer"] == "process":
-            # the rows are the observer's: this timer sends only the events (batched) and
-            # the node's own low-rate work; each wake of the executor costs the main thread
-            # about 0.2 ms of CPU (rclpy's wait set), which it shares with the loop thread
-            period = max(period, lp["event_period_s"])
+        if lp["observer"] == "process":  # the rows are the observer's; each executor wake
+            period = max(period, lp["event_period_s"])  # costs ~0.2 ms under the loop's GIL
         self.pub_timer = self.create_timer(period, self.publish)
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
@@ -439,7 +434,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
 
     # the loop thread -----------------------------------------------------------------------
     def _run(self) -> None:
-        _name_thread(LOOP_THREAD_NAME)  # /proc/<pid>/task/<tid>/comm: its CPU is measurable
+        name_thread(LOOP_THREAD_NAME)  # /proc/<pid>/task/<tid>/comm: its CPU is measurable
         prio = self.p["loop"]["realtime_priority"]
         if prio > 0:
             try:
@@ -452,8 +447,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
         stop, timing = self.stop_flag, self.timing
         perf, wall = time.perf_counter, time.time_ns
         size = timing.shape[0]
-        # each tick's timing packed straight into the array's memory (a numpy assignment
-        # from a tuple costs several us of the tick when it runs after a sleep)
+        # each tick's timing packed into the array (numpy's assignment costs several us cold)
         pack, buf = struct.Struct("@5d").pack_into, memoryview(timing).cast("B")
         timer.start()
         while not stop.is_set():
@@ -582,19 +576,6 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
             rclpy.try_shutdown(context=self.context)  # run_node returns: exit status 0
 
     # observation ---------------------------------------------------------------------------
-
-
-LOOP_THREAD_NAME = "orthosis_loop"
-
-
-def _name_thread(name: str) -> None:
-    """Name the calling thread for the OS (Linux prctl PR_SET_NAME); nothing elsewhere."""
-    try:
-        import ctypes
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(15, name.encode()[:15], 0, 0, 0)
-    except (OSError, AttributeError):
-        pass
 
 
 def main(args=None) -> None:

@@ -14,7 +14,8 @@ from rclpy.executors import ExternalShutdownException
 
 __all__ = ["EXECUTORS", "EXECUTOR_ENV", "DEFAULT_EXECUTOR", "executor_kind", "node_executor",
            "freeze_startup_heap", "STOP", "install_stop_handlers", "spin_node",
-           "check_configuration", "log_configuration", "run_node"]
+           "check_configuration", "log_configuration", "run_node", "LOOP_THREAD_NAME",
+           "name_thread"]
 
 #: executor choices of a node's own process: rclpy's experimental EventsExecutor or the
 #: SingleThreadedExecutor
@@ -166,3 +167,18 @@ def run_node(node_factory, args=None, node_name: str | None = None,
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+#: the control loop's thread name in the OS (``/proc/<pid>/task/<tid>/comm``): its CPU is
+#: measurable apart from the executor's
+LOOP_THREAD_NAME = "orthosis_loop"
+
+
+def name_thread(name: str) -> None:
+    """Name the calling thread for the OS (Linux prctl PR_SET_NAME); nothing elsewhere."""
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(15, name.encode()[:15], 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
