@@ -924,7 +924,10 @@ def test_sigstop_at_1_khz_trips_past_20_ms_not_at_15(tmp_path, env):
     STOP_ASSIST stale_input. (A loaded machine can stall the process past 20 ms on its own:
     then the first check fails, and the test reruns.)"""
     rclpy = pytest.importorskip("rclpy")
-    proc = _loop_process(tmp_path, env, rate_hz=1000.0, autostart="true")
+    # the loop thread under SCHED_FIFO as bringup runs it (time-shared if refused): resumed,
+    # it runs at once, so the lateness is the stop's, not the run queue's
+    proc = _loop_process(tmp_path, env, rate_hz=1000.0, autostart="true",
+                         realtime_priority=10)
     probe = _Probe(rclpy)
 
     def stats():
