@@ -54,6 +54,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 import sys
 import threading
 import time
@@ -79,7 +80,7 @@ from ..core.gait import load_gait
 from ..ros import topics
 from ..ros.graph import add_connections_service
 from ..ros.params import ParamSpec, config_path, declare_all
-from ..ros.spin import run_node
+from ..ros.spin import LOOP_THREAD_NAME, name_thread, run_node
 from ..ros.takeup import (DesignTakeUp, build_pinion_columns, knee_inputs, pause,
                           with_pinion_columns)
 from ..ros.topics import DESIGN_TOPIC, design_qos
@@ -113,10 +114,14 @@ LOOP_SPECS = {
     "run_token": gait_phase.SPECS["run_token"],
     "autostart": ParamSpec(False, "configure and activate at start-up"),
     "overrun_fault_periods": ParamSpec(
-        10, "a tick starting more than this many periods late is a fault (stale input)",
-        1, 1000),
+        10, "a tick starting more than this many periods late, and more than 20 ms late, "
+        "is a fault (stale input; the floor of the stale-input rule)", 1, 1000),
     "publish_period_s": ParamSpec(0.005, "the observations are published this often (s)",
                                   0.0005, 0.1),
+    "event_period_s": ParamSpec(
+        0.01, "observer: process: this node's timer (s; not under publish_period_s): the "
+        "safety events to the observer, diagnostics, gait/finished, design swap", 0.0005, 0.1,
+        True),
     "observation_depth": ParamSpec(
         1000, "history depth of each observation publisher (reliable): how many messages a "
         "slow subscriber may fall behind before it loses one", 1, 100000, True),
@@ -321,6 +326,7 @@ class ControlLoopNode(LoopDesignTakeUp, LoopObservation, ObserverLink, Lifecycle
         # lateness, tick to command, tick (s), deadline from the start (s), deadlines skipped
         self.timing = np.zeros((n, 5))
         self.n_timed = 0
+        self.max_lateness_s = 0.0
         return TransitionCallbackReturn.SUCCESS
 
     def _make_interface(self) -> None:
@@ -364,6 +370,8 @@ class ControlLoopNode(LoopDesignTakeUp, LoopObservation, ObserverLink, Lifecycle
         ]
         period = self.p["loop"]["publish_period_s"]
         self.rows_per_publish = max(1, int(round(4 * period * self.p["loop"]["rate_hz"])))
+        if lp["observer"] == "process":  # the rows are the observer's; each executor wake
+            period = max(period, lp["event_period_s"])  # costs ~0.2 ms under the loop's GIL
         self.pub_timer = self.create_timer(period, self.publish)
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
@@ -425,7 +433,7 @@ class ControlLoopNode(LoopDesignTakeUp, LoopObservation, ObserverLink, Lifecycle
 
     # the loop thread -----------------------------------------------------------------------
     def _run(self) -> None:
-        _name_thread(LOOP_THREAD_NAME)  # /proc/<pid>/task/<tid>/comm: its CPU is measurable
+        name_thread(LOOP_THREAD_NAME)  # /proc/<pid>/task/<tid>/comm: its CPU is measurable
         prio = self.p["loop"]["realtime_priority"]
         if prio > 0:
             try:
@@ -439,6 +447,8 @@ class ControlLoopNode(LoopDesignTakeUp, LoopObservation, ObserverLink, Lifecycle
         takeup_tick = self.takeup.cost.tick  # the take-up's share of the ticks (ros/takeup.py)
         perf, wall = time.perf_counter, time.time_ns
         size = timing.shape[0]
+        # each tick's timing packed into the array (numpy's assignment costs several us cold)
+        pack, buf = struct.Struct("@5d").pack_into, memoryview(timing).cast("B")
         timer.start()
         while not stop.is_set():
             deadline, late, skipped = timer.wait()
@@ -448,10 +458,11 @@ class ControlLoopNode(LoopDesignTakeUp, LoopObservation, ObserverLink, Lifecycle
                 ran = loop.step(stamp, late, skipped, t_start)
             takeup_tick(t_start, perf())
             if ran:
-                i = self.n_timed % size
-                timing[i] = (late, loop.tick_to_command_s, perf() - t_start,
-                             deadline - timer.t0, skipped)
+                pack(buf, 40 * (self.n_timed % size), late, loop.tick_to_command_s,
+                     perf() - t_start, deadline - timer.t0, skipped)
                 self.n_timed += 1
+                if late > self.max_lateness_s:
+                    self.max_lateness_s = late
 
     def stats(self) -> dict:
         """Ticks, missed deadlines, overrun faults, observation rows dropped (and why)."""
@@ -467,6 +478,10 @@ class ControlLoopNode(LoopDesignTakeUp, LoopObservation, ObserverLink, Lifecycle
                 "observations_before_observer": getattr(ring, "skipped", 0) if ring else 0,
                 "observer": self.observer_state(),
                 "takeup": self.takeup.cost.summary() if self.takeup is not None else None,
+                # safety events never sent to a dead or stuck observer (the oldest dropped)
+                "observer_events_dropped": getattr(self, "events_dropped", 0),
+                # the latest a tick has started after its deadline (s), since configure
+                "max_lateness_s": getattr(self, "max_lateness_s", 0.0),
                 "safety_events": list(loop.log) if loop else []}
 
     def _write_stats(self) -> None:
@@ -538,19 +553,6 @@ class ControlLoopNode(LoopDesignTakeUp, LoopObservation, ObserverLink, Lifecycle
             rclpy.try_shutdown(context=self.context)  # run_node returns: exit status 0
 
     # observation ---------------------------------------------------------------------------
-
-
-LOOP_THREAD_NAME = "orthosis_loop"
-
-
-def _name_thread(name: str) -> None:
-    """Name the calling thread for the OS (Linux prctl PR_SET_NAME); nothing elsewhere."""
-    try:
-        import ctypes
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(15, name.encode()[:15], 0, 0, 0)
-    except (OSError, AttributeError):
-        pass
 
 
 def main(args=None) -> None:
