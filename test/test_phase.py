@@ -203,3 +203,35 @@ def test_a_wrong_known_start_is_refused(phase0):
     assert out[0, 2] == 0.0
     confident = out[:, 2] >= 0.5
     assert not np.any(confident & (np.abs(wrap(out[:, 0] - phi)) > 0.03))
+
+
+@pytest.mark.parametrize("name", ESTIMATING)
+def test_an_estimate_with_no_new_sample_is_carried_then_not_confident(name):
+    # A consumer ticking between samples: the last estimate carried forward at its cadence
+    # (closed form phase + rate * age) with its confidence, up to max_age; past it the phase
+    # holds at the prediction to max_age and the confidence is 0 (the samples stopped).
+    t = np.arange(0.0, 30.0, 0.01)
+    phi, inputs = sine_inputs(t, 0.125)
+    est = make_estimator(name, SINE)
+    last = run(est, inputs)[-1]
+    t_last, max_age = inputs[-1].t_s, 0.2
+    assert last[2] > 0.9
+    for age in (0.0, 0.01, 0.15, 0.2):
+        e = est.predict(t_last + age, max_age)
+        assert abs(wrap(e.phase - (last[0] + last[1] * age))) < 1e-12
+        assert e.confidence == last[2] and e.phase_rate_hz == last[1]
+    held = last[0] + last[1] * max_age
+    for age in (0.2001, 0.5, 10.0):
+        e = est.predict(t_last + age, max_age)
+        assert e.confidence == 0.0 and abs(wrap(e.phase - held)) < 1e-12
+    # a tick before the newest sample's stamp: the sample's phase, nothing carried back
+    assert abs(wrap(est.predict(t_last - 0.05, max_age).phase - last[0])) < 1e-12
+    # the sample stream goes on: confident again at once (no fault was taken)
+    nxt = sine_inputs(np.array([t_last + 0.01]), 0.125)[1][0]
+    assert est.update(nxt).confidence > 0.9
+
+
+def test_before_the_first_sample_the_prediction_is_the_start():
+    est = make_estimator("ekf", SINE)
+    e = est.predict(5.0, 0.2)
+    assert e is est.last and e.confidence == 0.0

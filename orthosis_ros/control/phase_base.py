@@ -335,6 +335,26 @@ class PhaseEstimator:
         self.last = PhaseEstimate(x.t_s, self.phase % 1.0, self.rate, conf, strike)
         return self.last
 
+    def predict(self, t_s: float, max_age_s: float) -> PhaseEstimate:
+        """The estimate at ``t_s`` (s), for a consumer that ticks between samples.
+
+        Within ``max_age_s`` of the newest sample the phase is carried forward at the
+        estimated cadence, ``phase + rate (t_s - t_sample)`` (a time before the sample: the
+        sample's phase), with the sample's confidence. Past it the estimate is no longer fed,
+        whether the sensor has stopped or its samples stopped coming: the phase holds where
+        the prediction to ``max_age_s`` put it and the confidence is 0 (judged at the next
+        sample otherwise, which may never come). Before the first sample: the estimate as it
+        was at the start.
+        """
+        est = self.last
+        if self.t_prev is None:
+            return est
+        age = t_s - est.t_s
+        ahead = min(max(age, 0.0), max_age_s)
+        confidence = est.confidence if age <= max_age_s else 0.0
+        return PhaseEstimate(t_s, (est.phase + est.phase_rate_hz * ahead) % 1.0,
+                             est.phase_rate_hz, confidence)
+
     def _confidence(self, x: PhaseInput) -> float:
         cfg = self.cfg
         c_fault = min(1.0, max(0.0, (x.t_s - self.last_fault_t) / cfg.fault_recovery_s))

@@ -14,8 +14,9 @@ count). With ``known_start`` the walk starts at the gait's phase 0 with the gait
 IMU sample comes with the first reference) and the estimate starts there, calibrated
 (:meth:`orthosis_ros.control.phase.PhaseEstimator.set_known_start`; before the first sample,
 for at most the estimator's ``max_gap_s``, the estimate is the start's). Each tick then
-publishes the estimate, carried forward to the tick's time at the
-estimated cadence, on ``gait/estimate`` (Float64MultiArray, :data:`ESTIMATE_LABELS`) and the
+publishes the estimate, carried forward to the tick's time at the estimated cadence for at most
+:data:`ESTIMATE_MAX_AGE_S` past its newest sample (after that: the held phase, confidence 0),
+on ``gait/estimate`` (Float64MultiArray, :data:`ESTIMATE_LABELS`) and the
 time-scaled reference at it on ``gait/reference`` (``time_from_start`` = phase x
 ``cycle_time_s``; rates and accelerations at the estimated cadence), both with the tick's stamp.
 (std_srvs/Trigger) and ``gait/pause`` (std_srvs/SetBool). Every reference carries the run
@@ -64,6 +65,13 @@ PHASE_LABELS = ("t_s", "t_cycle_s", "cycle_fraction", "stance_right", "contact_i
 #: 0.1 s, as the monitor judges a stalled chain; measured at load 10-30 on 2 cores, the
 #: default run's samples had gaps of 0.10-0.13 s a few times a run, each a stop with 0.1 s
 SAMPLE_GAP_S = 0.15
+#: the estimate is carried forward from its newest sample (at the estimated cadence) for at
+#: most this long (s); past it the tick publishes the held phase with confidence 0: the IMU has
+#: stopped, or its samples stopped coming, and the estimator alone would judge that only at a
+#: next sample (PhaseEstimator.predict). Above SAMPLE_GAP_S, so that a gap the estimator
+#: forgives is forgiven here too; a stall of this node that long is a stale reference at the
+#: driver already (its limit at 100 Hz is 150 ms)
+ESTIMATE_MAX_AGE_S = 0.2
 _STAMP = struct.Struct("<iI")  # header.stamp right after the 4-byte CDR encapsulation
 
 SPECS = {
@@ -251,11 +259,8 @@ class GaitPhasePublisher(Node):
         """Publish the estimate and the time-scaled reference at it, at this tick's time."""
         now_ns = self.get_clock().now().nanoseconds
         now = now_ns * 1e-9
-        est = self.estimator.last
-        rate = est.phase_rate_hz
-        ahead = min(max(now - est.t_s, 0.0), 0.2) if est.t_s > 0 else 0.0
-        phase = (est.phase + rate * ahead) % 1.0
-        confidence = est.confidence
+        est = self.estimator.predict(now, ESTIMATE_MAX_AGE_S)
+        rate, phase, confidence = est.phase_rate_hz, est.phase, est.confidence
         if self.estimator.t_prev is None:
             # no sample yet (the driver's first IMU sample answers the first reference): with
             # a known start the walk is at its start, for at most the estimator's sample gap;
