@@ -254,6 +254,7 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
                 return TransitionCallbackReturn.FAILURE
             self.plant = self.wearer.start_plant()
             self.wearer_last_ns = None
+            self.sensor_last_ns = -1  # the wearer's sensors' last stamp (ns)
             self.contact_writer = Float64ArrayWriter(CONTACT_LABELS, "foot_contact")
             self.truth_writer = Float64ArrayWriter(TRUTH_LABELS, "wearer_truth")
             self.msg_imu = Imu()
@@ -557,9 +558,9 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
             self.pub_js.publish(js)
 
     def _step_wearer(self, stamp, dt: float, device) -> float:
-        """Advance the wearer to ``stamp`` (the clock: the wearer's time is the time since the
-        first reference's stamp; a gap over 0.1 s counts as 0.1 s) and publish their sensors
-        at it. Returns the time the wearer advanced (s)."""
+        """Advance the wearer to ``stamp`` (the wearer's time: since the first reference's
+        stamp, a gap over 0.1 s counted as 0.1 s) and publish their sensors at it if after their
+        last stamp (README, "phase_unconfident under load"). Returns the time advanced (s)."""
         w = self.wearer
         s_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
         dt_step = 0.0
@@ -567,6 +568,9 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
             dt_step = min((s_ns - self.wearer_last_ns) * 1e-9, 0.1)
             w.step(dt_step, device)
         self.wearer_last_ns = s_ns
+        if s_ns <= self.sensor_last_ns:
+            return dt_step
+        self.sensor_last_ns = s_ns
         t = w.t_s
         ang, rate = w.sense_thigh(t)
         contacts = w.sense_contacts(t)[0]
