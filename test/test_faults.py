@@ -419,6 +419,30 @@ def test_stuck_encoder_of_the_monitor():
     assert not any(st.update((0.4, 0.2), (0.5, 0.2)) for _ in range(10))
 
 
+def test_stuck_encoder_of_the_monitor_at_the_drivers_reference_speed():
+    """The monitor's check as the node builds it (min_step_rad: the driver's 0.2 rad/s per joint
+    state, STUCK_REFERENCE_SPEED_RAD_S / rate): a working 14-bit encoder on one LSB near the
+    knee's extreme while the reference, a few mrad off it, turns (the false
+    DE_ENERGISE:encoder_stuck of the default run on the upright gait: 2.9 mrad in five ticks at
+    100 Hz) is no fault; the same reading frozen while the reference moves at 0.3 rad/s trips on
+    the fifth joint state, at 100 and 500 Hz. The threshold is the driver guard's own."""
+    from orthosis_ros.control.driver_guard import GuardConfig
+    from orthosis_ros.control.safety import (ENCODER_RESOLUTION_RAD,
+                                             STUCK_REFERENCE_SPEED_RAD_S, StuckEncoder)
+    from orthosis_ros.nodes.safety_monitor import SafetyMonitor
+    assert GuardConfig().stuck_reference_speed_rad_s == STUCK_REFERENCE_SPEED_RAD_S
+    for rate in (100.0, 500.0):
+        dt = 1.0 / rate
+        st = SafetyMonitor._stuck_encoder({"rate_hz": rate})
+        # the reference turns at the reading's extreme: 0.06 rad/s, then back
+        turn = [0.2427 - 0.0029 * (1 - ((k - 5) / 5) ** 2) for k in range(11)]
+        assert max(turn) - min(turn) > ENCODER_RESOLUTION_RAD  # the old check's trip
+        assert not any(st.update((0.2400, 0.3), (r, 0.3)) for r in turn)
+        st = SafetyMonitor._stuck_encoder({"rate_hz": rate})
+        moving = [(0.5 + 0.3 * dt * k, 0.3) for k in range(8)]
+        assert [st.update((0.4, 0.3), r) for r in moving[:6]] == [False] * 4 + [True, True]
+
+
 def test_monitor_reset_refused_while_a_fault_recurs_every_100_ms():
     """The monitor's logic: out-of-range every 100 ms, resets in between are refused with the
     reason (before issue 15 each one was accepted); accepted once clear for the hold-off."""

@@ -29,6 +29,7 @@ from ..core.zmp import dynamic_balance_margin, support_polygon, zmp_x
 
 __all__ = ["SafetyLevel", "SafetyLimits", "SafetyLogic", "SafetyTrip", "measured_balance",
            "MeasuredBalance", "CONDITION_LEVEL", "UNLATCHED", "RESET_IGNORES", "StuckEncoder",
+           "STUCK_REFERENCE_SPEED_RAD_S",
            "ENCODER_RESOLUTION_RAD"]
 
 
@@ -369,6 +370,16 @@ class SafetyLogic:
 #: Four least significant bits of the knees' 14-bit absolute encoders (rad).
 ENCODER_RESOLUTION_RAD = 4 * 2 * math.pi / 2**14
 
+#: The reference knee speed (rad/s) above which a reading that does not change is a frozen
+#: encoder, for the monitor (``StuckEncoder(min_step_rad=STUCK_REFERENCE_SPEED_RAD_S / rate)``)
+#: and the driver's guard (``GuardConfig.stuck_reference_speed_rad_s``) alike. Below it a
+#: working encoder can hold one reading for tens of milliseconds: at an 8 s cycle a knee near
+#: its extreme stays on one LSB while a reference a few mrad off it turns (seen: 2.2-2.9 mrad
+#: over five ticks at 100 Hz, 0.06 rad/s, in the default run on the upright gait, a false
+#: DE_ENERGISE:encoder_stuck). A slow freeze is the driver's motion-against-torque check's
+#: (``torque_residual``), which trips on it within 10 periods.
+STUCK_REFERENCE_SPEED_RAD_S = 0.2
+
 
 class StuckEncoder:
     """A frozen encoder: the same reading, bit for bit, ``steps`` evaluations running while the
@@ -377,7 +388,8 @@ class StuckEncoder:
     too: 2 mrad per 10 ms at 0.2 rad/s, far over its resolution). The second condition keeps a
     still knee whose reference creeps (the upright gait's stance knee, held at 17.3 deg through
     single support: about 1e-5 rad per 10 ms) from reading as stuck: a reading below the
-    encoder's resolution cannot change."""
+    encoder's resolution cannot change. The monitor builds it with ``min_step_rad`` at
+    :data:`STUCK_REFERENCE_SPEED_RAD_S` per joint state, the driver guard's own speed gate."""
 
     def __init__(self, steps: int = 5, min_step_rad: float = 1e-5,
                  min_change_rad: float = ENCODER_RESOLUTION_RAD) -> None:

@@ -80,7 +80,7 @@ from ..ros.msg_conv import (DRIVER_STATUS_LABELS as STATUS_LABELS, MOTOR_CURRENT
                             MOTOR_NAMES, array_of, joint_state_arrays)
 from ..control.driver_guard import stale_limit_s
 from ..control.safety import (MeasuredBalance, SafetyLevel, SafetyLimits, SafetyLogic,
-                              StuckEncoder, measured_balance)
+                              STUCK_REFERENCE_SPEED_RAD_S, StuckEncoder, measured_balance)
 from ..ros.params import ParamSpec, config_path, declare_all
 from ..ros.graph import PolledInputs, add_connections_service
 from ..ros.node_help import exit_for_help
@@ -210,7 +210,7 @@ class SafetyMonitor(LifecycleNode):
         self.driver_latched = self.driver_active = False
         self.driver_seen = False  # no driver status yet: STOP_ASSIST awaiting_driver
         self.gait_finished = False
-        self.stuck = StuckEncoder()
+        self.stuck = self._stuck_encoder(p)
         self.heartbeat = HeartbeatWriter(p["run_token"])
         self.reset_count = 0
         self.last_heartbeat_s = 0.0
@@ -284,8 +284,14 @@ class SafetyMonitor(LifecycleNode):
         self.last = {}  # each input's staleness is armed by its first message
         self.n_phase = self.n_js = self.js_at_phase = self.phase_at_command = 0
         self.last_state = self.last_diag_state = None
-        self.stuck = StuckEncoder()
+        self.stuck = self._stuck_encoder(self.p)
         return super().on_activate(state)
+
+    @staticmethod
+    def _stuck_encoder(p) -> StuckEncoder:
+        """The frozen-encoder check, judged while the reference moves faster than the driver's
+        own check requires (STUCK_REFERENCE_SPEED_RAD_S, per joint state at the rate)."""
+        return StuckEncoder(min_step_rad=STUCK_REFERENCE_SPEED_RAD_S / p["rate_hz"])
 
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
         self.active = False
