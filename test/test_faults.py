@@ -427,8 +427,7 @@ def test_stuck_encoder_of_the_monitor_at_the_drivers_reference_speed():
     100 Hz) is no fault; the same reading frozen while the reference moves at 0.3 rad/s trips on
     the fifth joint state, at 100 and 500 Hz. The threshold is the driver guard's own."""
     from orthosis_ros.control.driver_guard import GuardConfig
-    from orthosis_ros.control.safety import (ENCODER_RESOLUTION_RAD,
-                                             STUCK_REFERENCE_SPEED_RAD_S, StuckEncoder)
+    from orthosis_ros.control.safety import ENCODER_RESOLUTION_RAD, STUCK_REFERENCE_SPEED_RAD_S
     from orthosis_ros.nodes.safety_monitor import SafetyMonitor
     assert GuardConfig().stuck_reference_speed_rad_s == STUCK_REFERENCE_SPEED_RAD_S
     for rate in (100.0, 500.0):
