@@ -46,7 +46,7 @@ FIXED = ("cycle_time_s", "stride_length_m", "knot_dt_s", "notes", "hip_blend_del
 SEARCHED = ("double_support_fraction", "foot_flat_fraction", "heel_strike_deg", "toe_off_deg",
             "hip_x_strike_m", "hip_v_strike_m_s", "hip_x_toe_off_m", "hip_v_toe_off_m_s",
             "stance_knee_deg", "swing_timing", "hip_blend_s", "swing_knee_min_deg")
-LIMITS = {"double_support_fraction": (0.06, 0.2), "foot_flat_fraction": (0.3, 0.95),
+LIMITS = {"double_support_fraction": (0.06, 0.3), "foot_flat_fraction": (0.3, 0.95),
           "hip_mid_fraction": (0.3, 0.8), "swing_timing": (0.6, 2.0),
           "hip_blend_s": (0.3, 3.0)}
 
@@ -77,6 +77,11 @@ def evaluate(body, use, mech, d: UprightGaitDesign, args, detail=False):
     # other heel strike, the crouch measure)
     end = to_r if args.knee_over == "stance" else float(gait.events["left_heel_strike"])
     stance_knee = float(knee[f < end].max())
+    # pre-swing: the stance knee past 20 deg must not carry load (a loaded bent knee is the
+    # crouch again): the knee torque there at most --preswing-share of the peak
+    bent = (f < to_r) & (knee > 20.0)
+    tau_r = np.abs(a.knees["right"].knee_torque_nm)
+    bent_nm = float(tau_r[bent].max()) if bent.any() else 0.0
     lo_deg, hi_deg = float(np.rad2deg(s.q[:, list(KNEE_COLUMNS.values())]).min()), float(
         np.rad2deg(s.q[:, list(KNEE_COLUMNS.values())]).max())
     peak = max(float(np.max(np.abs(a.knees[k].knee_torque_nm))) for k in a.knees)
@@ -96,8 +101,11 @@ def evaluate(body, use, mech, d: UprightGaitDesign, args, detail=False):
         rpm = 1e3
     pen = 0.0
     # hinge penalties, linear plus quadratic (steep far from the limit, smooth near it)
-    for over, w in ((stance_knee - args.knee_max, 20.0), (rpm - args.rpm_max, 2.0),
-                    (args.dead_min - dead, 20.0), (args.dbm_min - dbm, 4.0)):
+    # (weights: a degree of knee or dead-point margin, 10 rpm or 10 mm of DBM over the limit
+    # cost more than any torque the search can gain, so the limits hold at the optimum)
+    for over, w in ((stance_knee - args.knee_max, 200.0), (rpm - args.rpm_max, 20.0),
+                    (args.dead_min - dead, 200.0), (args.dbm_min - dbm, 20.0),
+                    (bent_nm - args.preswing_share * peak, 20.0)):
         if over > 0:
             pen += w * (over + over * over)
     pen += 1e3 * max(0.0, reach - 0.995)
@@ -105,10 +113,18 @@ def evaluate(body, use, mech, d: UprightGaitDesign, args, detail=False):
     pen += 10 * max(0.0, slide - 1.0) + 10 * max(0.0, land - 3.0)
     pen += 10 * max(0.0, abs(stride - 780.0) - 1.0)
     pen += 50 * max(0.0, 12.0 - lo_deg) + 50 * max(0.0, hi_deg - 52.0)
+    # the trunk: its swing with the step and its largest forward lean held to walking's
+    lean_amp = math.hypot(d.lean_cos_deg, d.lean_sin_deg)
+    pen += 50 * max(0.0, lean_amp - args.lean_amp_max) + 50 * max(
+        0.0, d.lean_deg + lean_amp - args.lean_max)
     fig = dict(peak_nm=peak, stance_knee_deg=stance_knee, rpm=rpm, dead_deg=dead, dbm_mm=dbm,
                reach=reach, clear_mm=clear, slide_mm=slide, land_mm=land, stride_mm=stride,
-               knee_range=(lo_deg, hi_deg), valid=valid)
-    return peak + pen, fig
+               knee_range=(lo_deg, hi_deg), valid=valid, preswing_nm=bent_nm,
+               lean_range=(d.lean_deg - lean_amp, d.lean_deg + lean_amp))
+    # the objective: the peak knee torque, or (--objective dbm) the DBM's shortfall from
+    # 100 mm, so that among the designs that hold every limit the safest is found
+    goal = peak if args.objective == "torque" else 100.0 - dbm
+    return goal + pen, fig
 
 
 def main() -> int:
@@ -122,6 +138,15 @@ def main() -> int:
     p.add_argument("--rpm-max", type=float, default=138.0)
     p.add_argument("--dead-min", type=float, default=2.5)
     p.add_argument("--dbm-min", type=float, default=38.0)
+    p.add_argument("--lean-amp-max", type=float, default=6.0,
+                   help="largest swing of the trunk's lean with the step, deg")
+    p.add_argument("--lean-max", type=float, default=15.0,
+                   help="largest forward lean of the trunk, deg")
+    p.add_argument("--preswing-share", type=float, default=0.3,
+                   help="largest knee torque in stance with the knee past 20 deg, as a share "
+                        "of the peak")
+    p.add_argument("--objective", choices=("torque", "dbm"), default="dbm",
+                   help="minimise the peak knee torque, or maximise the minimum DBM (default)")
     p.add_argument("--start", type=str, default="", help="JSON of design keyword arguments")
     p.add_argument("--all", action="store_true", help="search every shape parameter")
     p.add_argument("--out", type=Path, default=Path("/tmp/upright_design.json"))

@@ -65,34 +65,37 @@ class UprightGaitDesign:
 
     cycle_time_s: float = 8.0
     stride_length_m: float = 0.78
-    double_support_fraction: float = 0.1235  # of the cycle, each side: stance = 0.5 + this
-    foot_flat_fraction: float = 0.8047  # of double support: the heel rocker's end
-    heel_strike_deg: float = 23.0432  # foot pitch (toe up) at heel strike
-    toe_off_deg: float = 31.6339  # heel-up pitch at toe-off
-    toe_clearance_m: float = 0.042  # ankle-path bump in swing
+    # of the cycle, each side: stance = 0.5 + this. The centre of mass must cross most of the
+    # 390 mm step here: in single support it stays over the one 260 mm foot with the margin
+    double_support_fraction: float = 0.1651
+    foot_flat_fraction: float = 0.8284  # of double support: the heel rocker's end
+    heel_strike_deg: float = 31.346  # foot pitch (toe up) at heel strike
+    toe_off_deg: float = 42.3889  # heel-up pitch at toe-off
+    toe_clearance_m: float = 0.0338  # ankle-path bump in swing
     # hip x (step frame) and its speed at heel strike, toe-off and mid single support; quintic
     # Hermite pieces between them with zero acceleration at the knots (C2), one step per step
-    hip_x_strike_m: float = -0.1984
-    hip_v_strike_m_s: float = 0.1387
-    hip_x_toe_off_m: float = -0.0181
-    hip_v_toe_off_m_s: float = 0.1951
-    hip_mid_fraction: float = 0.5492  # of the step, where the mid single-support knot sits
-    hip_x_mid_m: float = 0.1006
-    hip_v_mid_m_s: float = 0.0297
-    stance_knee_deg: float = 17.3  # the hip rides at this knee flexion over the stance ankle
-    swing_lift_m: float = 0.0459  # ankle lift in early swing (the knee flexes as the foot leaves)
-    # the swing ankle's forward progress is ease(tau ** this); 1.85 (searched 1.2951) slows the
-    # knee's extension in terminal swing near the four-bar's dead point (pinion 162.7 -> 135.9
-    # rpm, motor limit 151.5)
-    swing_timing: float = 1.85
-    hip_blend_s: float = 1.4706  # the hip moves from one leg's circle to the other's over this
+    hip_x_strike_m: float = -0.2098
+    hip_v_strike_m_s: float = 0.116
+    hip_x_toe_off_m: float = 0.0046
+    hip_v_toe_off_m_s: float = 0.2254
+    hip_mid_fraction: float = 0.536  # of the step, where the mid single-support knot sits
+    hip_x_mid_m: float = 0.0999
+    hip_v_mid_m_s: float = 0.0355
+    stance_knee_deg: float = 17.1806  # the hip rides at this knee flexion over the stance ankle
+    swing_lift_m: float = 0.0382  # ankle lift in early swing (the knee flexes as the foot leaves)
+    # the swing ankle's forward progress is ease(tau ** this): above 1 it reaches forward late,
+    # which slows the knee's extension in terminal swing near the four-bar's dead point
+    swing_timing: float = 1.6606
+    hip_blend_s: float = 1.662  # the hip moves from one leg's circle to the other's over this
     hip_blend_delay_s: float = 0.0  # centred this long after heel strike
-    # the swing ankle is kept within this knee's reach; 13.5 (searched 12.9678): further from
-    # the four-bar's dead point at 10.2 deg (margin 2.74 -> 3.34 deg)
-    swing_knee_min_deg: float = 13.5
-    lean_deg: float = 9.002  # trunk forward from the vertical
-    lean_cos_deg: float = -4.2533
-    lean_sin_deg: float = 4.0326
+    # the swing ankle is kept within this knee's reach (the four-bar's dead point is at 10.24)
+    swing_knee_min_deg: float = 14.4493
+    # trunk forward from the vertical, plus one harmonic of the step (+-6.0 deg): least, 2.2
+    # deg, just before heel strike (the centre of mass back over the stance foot while the
+    # swing leg reaches forward), most, 14.2 deg, early in single support
+    lean_deg: float = 8.2078
+    lean_cos_deg: float = -5.3897
+    lean_sin_deg: float = 2.5675
     knot_dt_s: float = 0.02
     notes: tuple[str, ...] = field(default=(), compare=False)
 
@@ -106,7 +109,20 @@ class UprightGaitDesign:
 
     @property
     def double_support_s(self) -> float:
-        return self.double_support_fraction * self.cycle_time_s
+        """Double support (heel strike to the other foot's toe-off), s, on the whole ms: the
+        toe-off knot is written to the ms, and the gait's event must fall on it (a toe-off
+        0.2 ms before the knot that ends the heel rise put the ZMP 40 mm outside the foot)."""
+        return round(self.double_support_fraction * self.cycle_time_s, 3)
+
+    @property
+    def foot_flat_s(self) -> float:
+        """End of the heel rocker after heel strike, s, on the whole ms (a knot sits there)."""
+        return round(self.foot_flat_fraction * self.double_support_s, 3)
+
+    @property
+    def double_support_events_fraction(self) -> float:
+        """Double support as the fraction of the cycle the gait's events carry."""
+        return self.double_support_s / self.cycle_time_s
 
 
 
@@ -191,7 +207,7 @@ def _feet(body: BodyModel, d: UprightGaitDesign, t: NDArray):
     tds = d.double_support_s
     bh, bt = math.radians(d.heel_strike_deg), math.radians(d.toe_off_deg)
     # stance foot: heel rocker about the heel at x = 0, then flat
-    p_st = bh * (1 - _ease(t / (d.foot_flat_fraction * tds)))
+    p_st = bh * (1 - _ease(t / d.foot_flat_s))
     ankle_st = _rot((u_a, h_a), p_st)
     mtp_st = np.zeros_like(t)
     # other foot: heel rise about its MTP joint at u_m - Ds, toe flat; then swing
@@ -277,7 +293,7 @@ def knot_table(body: BodyModel, d: UprightGaitDesign
     t = np.arange(0.0, Th - 1e-9, d.knot_dt_s)
     # knots at the contact switches (toe-off, foot flat), and none of the grid's within half a
     # spacing of them: Akima's slopes blow up on a piece much shorter than its neighbours
-    corners = np.array([d.double_support_s, d.foot_flat_fraction * d.double_support_s])
+    corners = np.array([d.double_support_s, d.foot_flat_s])
     near = np.min(np.abs(t[:, None] - corners[None, :]), axis=1) < 0.5 * d.knot_dt_s
     t = np.unique(np.round(np.concatenate([t[~near], corners]), 9))
     stance, other, lean, reach = step_plan(body, d, t)
@@ -293,7 +309,7 @@ def gait_mapping(body: BodyModel, d: UprightGaitDesign) -> dict:
              "trunk_lean_deg": [round(float(x), 6) for x in np.rad2deg(lean)]}
     for i, j in enumerate(("hip", "knee", "ankle", "mtp")):
         knots[f"right_{j}_deg"] = [round(float(x), 6) for x in deg[:, i]]
-    f = d.double_support_fraction
+    f = d.double_support_events_fraction
     return {
         "source": ("orthosis_ros.core.gait_design_upright.UprightGaitDesign() with "
                    "config/body.yaml"),
@@ -312,7 +328,7 @@ def gait_mapping(body: BodyModel, d: UprightGaitDesign) -> dict:
 def write_gait_yaml(body: BodyModel, d: UprightGaitDesign, path: str | Path) -> None:
     """Write the knot table of ``d`` as a rollover gait YAML."""
     m = gait_mapping(body, d)
-    f = d.double_support_fraction
+    f = d.double_support_events_fraction
     lines = [
         "# Upright reduced-range gait (generated by orthosis_ros.core.gait_design_upright;",
         "# edit the design there and regenerate rather than editing the numbers by hand).",
