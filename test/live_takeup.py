@@ -98,7 +98,10 @@ def run(tmp: Path, rate_hz: float, mode: str = "multi", cycles: int = 2,
            "--rate-hz", f"{rate_hz:g}", "--cycles", str(cycles), "--record", str(bag),
            # the paper's clock on the plant: the take-up is what is judged here, and the loop
            # mode runs no estimator (the wearer's estimator has its own tests)
-           "--paper-clock"]
+           "--paper-clock",
+           # the gait pinion_at computes on (the crouch gait by name: the take-up is judged,
+           # not the gait, and its checks were written on it)
+           "--gait", str(REPO / "config/gait_reduced.yaml")]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     opt = None

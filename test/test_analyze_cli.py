@@ -13,6 +13,7 @@ from numpy.testing import assert_allclose
 
 from orthosis_ros.commands import cli
 from orthosis_ros.ros import paths
+from orthosis_ros.ros.paths import CROUCH_GAIT_FILE, DEFAULT_GAIT_FILE
 from orthosis_ros.core.analysis_report import trajectory_columns
 from orthosis_ros.core import fourbar as fb
 from orthosis_ros.core.analysis import analyze_gait
@@ -24,6 +25,10 @@ from orthosis_ros.commands.figures import FIGURES
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
+#: what ``orthosis analyze`` runs without --gait (the upright gait, issue 10 item 6), and the
+#: paper-contact crouch gait, named where a test needs the paper's contact (CSV gaits are)
+DEFAULT_GAIT = CONFIG / DEFAULT_GAIT_FILE
+CROUCH_GAIT = CONFIG / CROUCH_GAIT_FILE
 
 SEGMENTS_DOC = ["right_toe", "right_foot", "right_shank", "right_thigh", "hat", "left_thigh",
                 "left_shank", "left_foot", "left_toe"]
@@ -56,15 +61,26 @@ def floats(cols, name):
     return np.array([float(v) for v in cols[name]])
 
 
-@pytest.fixture(scope="module")
-def default_analysis():
-    """The core on the defaults: the paper's body with the orthosis's parts folded in (what
+def _dressed_analysis(gait_path):
+    """The core on ``gait_path``: the paper's body with the orthosis's parts folded in (what
     ``orthosis analyze`` uses unless ``--no-device``)."""
     body = load_body(CONFIG / "body.yaml")
-    gait = load_gait(CONFIG / "gait_reduced.yaml")
+    gait = load_gait(gait_path)
     mech = fb.load_mechanism(CONFIG / "mechanism_paper.yaml")
     body = body_with_device(body, device_parts(load_device(CONFIG / "device.yaml"), body, mech))
     return analyze_gait(body, gait, mech)
+
+
+@pytest.fixture(scope="module")
+def default_analysis():
+    """The core on the defaults (the default gait, the device included)."""
+    return _dressed_analysis(DEFAULT_GAIT)
+
+
+@pytest.fixture(scope="module")
+def crouch_analysis():
+    """The core on the crouch gait (paper contact): what a CSV of its angles must reproduce."""
+    return _dressed_analysis(CROUCH_GAIT)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +105,8 @@ def test_trajectory_has_201_rows_and_the_documented_columns(default_run):
     assert len(rows) == 201  # paper §V-C: m = 201 samples, 0..8 s step 0.04 s
     assert_allclose(floats(cols, "t"), np.arange(201) * 0.04, rtol=0, atol=1e-12)
     assert set(cols["stance"]) == {"right", "left"}
-    assert set(cols["contact"]) <= {"flat_foot", "toe_only", "double"}
+    # the default gait rolls over the foot (core.rollover): heel strike to toe-off
+    assert set(cols["contact"]) <= {"heel_only", "flat_foot", "toe_only", "tip_only", "double"}
 
 
 def test_trajectory_values_equal_the_core(default_run, default_analysis):
@@ -146,7 +163,7 @@ def test_summary_equals_the_core(default_run, default_analysis):
 def test_model_yaml_holds_si_parameters(default_run):
     model = yaml.safe_load((default_run / "model.yaml").read_text())
     assert model["body"]["thigh"]["length_m"] == pytest.approx(0.48)
-    knots = yaml.safe_load((CONFIG / "gait_reduced.yaml").read_text())["knots"]["time_s"]
+    knots = yaml.safe_load(DEFAULT_GAIT.read_text())["knots"]["time_s"]
     assert model["gait"]["knot_count"] == len(knots)
     assert model["gait"]["sample_dt_s"] == pytest.approx(0.04)
     assert model["mechanism"]["crank_p_m"] == pytest.approx(25.41e-3)
@@ -202,9 +219,10 @@ def write_gait_csv(path, t, q_rad):
                 for j in LEG_JOINTS])
 
 
-def test_csv_of_the_knot_table_reproduces_the_default_exactly(tmp_path, default_analysis):
-    # Same knots -> the same periodic Akima spline: only rounding separates the two.
-    gait = load_gait(CONFIG / "gait_reduced.yaml")
+def test_csv_of_the_knot_table_reproduces_the_default_exactly(tmp_path, crouch_analysis):
+    # Same knots -> the same periodic Akima spline: only rounding separates the two. A CSV gait
+    # has the paper's contact: the crouch gait's table (the default until issue 10 item 6).
+    gait = load_gait(CROUCH_GAIT)
     knots = np.asarray(gait.knot_time_s)
     q = np.zeros((knots.size, len(JOINTS)))
     for j in LEG_JOINTS:
@@ -214,14 +232,14 @@ def test_csv_of_the_knot_table_reproduces_the_default_exactly(tmp_path, default_
                      "--double-support-fraction", "0.75", "--load-sharing", "equal",
                      "--out", str(tmp_path / "o"), "--no-figures"]) == 0
     _, _, cols = read_trajectory(tmp_path / "o" / "trajectory.csv")
-    a = default_analysis
+    a = crouch_analysis
     for j in TAU_DOC:
         assert_allclose(floats(cols, f"tau_{j}"), a.torque_nm[:, JOINTS.index(j)],
                         rtol=0, atol=1e-9, err_msg=j)
 
 
-def test_csv_of_dense_samples_reproduces_the_default_torques(tmp_path, default_analysis):
-    """Akima through the default gait's 0.04 s samples instead of its 0.1 s knots.
+def test_csv_of_dense_samples_reproduces_the_default_torques(tmp_path, crouch_analysis):
+    """Akima through the crouch gait's 0.04 s samples instead of its 0.1 s knots.
 
     The angles agree at the samples (interpolation), but Akima is only C1: the default's
     second derivative jumps at each 0.1 s knot, and the new spline puts knots elsewhere and
@@ -233,9 +251,9 @@ def test_csv_of_dense_samples_reproduces_the_default_torques(tmp_path, default_a
     ``1 - mean |d theta_knee / d theta_pinion|`` and so depends on the knee angles only, to
     1e-9 (those agree to rounding at the samples).
     """
-    a = default_analysis
+    a = crouch_analysis  # a CSV gait has the paper's contact: the crouch gait's samples
     # the gait's own angles (before the analysis closes the double-support loop)
-    write_gait_csv(tmp_path / "dense.csv", a.t[:-1], evaluate_gait(load_gait(CONFIG / "gait_reduced.yaml"), a.t[:-1]).q)
+    write_gait_csv(tmp_path / "dense.csv", a.t[:-1], evaluate_gait(load_gait(CROUCH_GAIT), a.t[:-1]).q)
     assert cli.main(["analyze", "--gait", str(tmp_path / "dense.csv"),
                      "--double-support-fraction", "0.75", "--load-sharing", "equal",
                      "--out", str(tmp_path / "o"), "--no-figures"]) == 0
@@ -307,7 +325,7 @@ def write_mechanism(path, **changes):
 def knee_angle(t):
     """The analysis's right knee angle at times t (rad), from the core."""
     body = load_body(CONFIG / "body.yaml")
-    a = analyze_gait(body, load_gait(CONFIG / "gait_reduced.yaml"), None, np.atleast_1d(t))
+    a = analyze_gait(body, load_gait(DEFAULT_GAIT), None, np.atleast_1d(t))
     return a.samples.q[:, JOINTS.index("right_knee")]
 
 
@@ -393,7 +411,7 @@ def test_device_mass_is_included_by_default_and_both_peaks_are_reported(tmp_path
     head = capsys.readouterr().out
     assert "the orthosis's own mass" in head and "--no-device" in head
     body = load_body(CONFIG / "body.yaml")
-    gait = load_gait(CONFIG / "gait_reduced.yaml")
+    gait = load_gait(DEFAULT_GAIT)
     mech = fb.load_mechanism(CONFIG / "mechanism_paper.yaml")
     bare = analyze_gait(body, gait, mech)
     _, _, cols = read_trajectory(bare_out / "trajectory.csv")
@@ -419,11 +437,11 @@ def test_dt_error_names_the_nearest_steps_that_divide(tmp_path, capsys):
 
 
 def test_a_gait_that_flexes_the_knee_past_the_four_bars_range(tmp_path, capsys):
-    """The default gait with the knee's flexion scaled by 1.25 (peak 63 deg) as a CSV, on the
+    """The crouch gait with the knee's flexion scaled by 1.25 (peak 63 deg) as a CSV, on the
     paper's mechanism, whose rocker reaches its 90 deg dead point at 54.2 deg of knee flexion:
     exit status 3, every output written, dead-point spans whose knee ranges start at the limit
     (unless cut by the cycle's ends) and reach the gait's peak."""
-    gait = load_gait(CONFIG / "gait_reduced.yaml")
+    gait = load_gait(CROUCH_GAIT)  # evaluate_gait: the paper's contact
     t = np.arange(200) * 0.04
     q = evaluate_gait(gait, t).q.copy()
     q[:, JOINTS.index("right_knee")] *= 1.25

@@ -179,7 +179,10 @@ def test_dynamics_node_keeps_ticking_while_the_design_builds(rclpy_context,
     from orthosis_ros.ros.cdr import serialize_cdr
     from orthosis_ros.ros.msg_conv import reference_msg
 
-    node = DynamicsNode(parameter_overrides=[Parameter("rate_hz", value=rate_hz)])
+    # the crouch gait by name (the probe below is the paper-contact core's, evaluate_gait)
+    node = DynamicsNode(parameter_overrides=[
+        Parameter("rate_hz", value=rate_hz),
+        Parameter("gait_file", value=str(REPO / "config/gait_reduced.yaml"))])
     published = []
     node.pub_out.publish = published.append          # dynamics/output: CDR bytes per tick
     from orthosis_ros.nodes.dynamics_node import OUTPUT_LABELS

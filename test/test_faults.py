@@ -40,6 +40,8 @@ from test_nodes import call, ros, spin_until  # noqa: E402,F401
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "config" / "controller.yaml"
+#: the gait the nodes run here (by name: the default is the upright gait since issue 10 item 6)
+CROUCH_GAIT = REPO / "config" / "gait_reduced.yaml"
 TOKEN = "run-faulttest0001"
 MODE, LATCHED = L.index("mode"), L.index("latched")
 DEVICE = [L.index("device_right_nm"), L.index("device_left_nm")]
@@ -106,7 +108,10 @@ class System:
         self.params_file = tmp_path / "controller.yaml"
         self.params_file.write_text(yaml.safe_dump(params))
         self.cycle_time_s = cycle_time_s
-        common = dict(rate_hz=rate_hz, cycle_time_s=cycle_time_s, run_token=TOKEN)
+        # the crouch gait by name: recomputed_residual judges the plant on it with the
+        # paper-contact core (evaluate_gait), as these tests were written
+        common = dict(rate_hz=rate_hz, cycle_time_s=cycle_time_s, run_token=TOKEN,
+                      gait_file=str(CROUCH_GAIT))
         self.overrides = {
             "gait_phase": dict(common, cycles=cycles, autostart=False),
             "dynamics": dict(common),
@@ -497,7 +502,7 @@ def _world(cycle_time_s):
     mech = fb.load_mechanism(cfg / "mechanism_paper.yaml")
     body = dressed_body(load_body(cfg / "body.yaml"), load_device_option(cfg / "device.yaml"),
                         mech)
-    gait = load_gait(cfg / "gait_reduced.yaml", cycle_time_s=cycle_time_s)
+    gait = load_gait(CROUCH_GAIT, cycle_time_s=cycle_time_s)
     chains = {"right": build_chain(body, "right"), "left": build_chain(body, "left")}
     return body, gait, chains
 
@@ -667,7 +672,8 @@ class LoopSystem(System):
         src = tmp_path / "controller.yaml"
         src.write_text(yaml.safe_dump(params))
         ov = bringup.overrides(Namespace(rate_hz=rate_hz, cycle_time_s=cycle_time_s, cycles=0,
-                                         assist_level=1.0, mode="loop", run_token=TOKEN))
+                                         assist_level=1.0, mode="loop", run_token=TOKEN,
+                                         gait=str(CROUCH_GAIT)))
         path = bringup.loop_params_file(str(src), ov, str(tmp_path / "control_loop.yaml"))
         log = open(tmp_path / "control_loop.log", "a")
         self.procs["control_loop"] = subprocess.Popen(

@@ -56,7 +56,10 @@ def test_keeps_the_papers_cycle_and_stride_with_a_longer_stance():
     assert info.stride_length_m == pytest.approx(0.780, abs=2e-3)
     assert info.landing_point == {"left": "heel", "right": "heel"}  # heel strike
     assert all(abs(h) < 5e-3 for h in info.landing_height_m.values())
-    assert 0.55 <= GAIT.stance_fraction <= 0.65
+    # 66.5 %: at 0.1 m/s (8 s, 780 mm) the centre of mass crosses most of each 390 mm step in
+    # double support, so it stays over the one 260 mm foot in single support with the DBM
+    # margin (the first design's 62.4 % left 23 mm); slow walking has the longer stance too
+    assert 0.55 <= GAIT.stance_fraction <= 0.70
 
 
 def test_stance_knee_is_not_crouched_between_the_samples(measured):
@@ -125,7 +128,7 @@ def test_pinion_speed_stays_under_the_motor_limit_between_the_samples(measured):
 
 def test_stance_knee_over_the_whole_stance_is_its_pre_swing_flexion(measured):
     """Heel strike to toe-off the knee exceeds 20 deg only in pre-swing (after the other heel
-    strike, as the load moves to the front foot), at up to 29.3 deg, with the knee torque there
+    strike, as the load moves to the front foot), at up to 35.0 deg, with the knee torque there
     at most a third of the peak: the 20 deg target holds over loading response and single
     support (the crouch measure), not over the whole stance (see docs/paper-deviations.md)."""
     rep, a = measured
@@ -156,3 +159,42 @@ def test_analyze_prints_the_peak_beside_the_papers(tmp_path, capsys):
     assert "the paper: 118.5 N m" in head and GAIT_FILE in head
     summary = yaml.safe_load((tmp_path / "summary.json").read_text())
     assert summary["gait"]["loading_single_support_knee_peak_flexion_deg"] <= 20.0
+
+
+def test_it_is_the_default_and_the_crouch_gait_is_one_by_name(tmp_path, capsys):
+    """Without a gait, analyze, optimize, bringup (every node's gait_file) and a bag without
+    its configs load config/gait_upright.yaml; ``--gait config/gait_reduced.yaml`` gives the
+    crouch gait to every node of a bringup, the loop's parameters included."""
+    import argparse
+
+    from orthosis_ros.commands import bringup, bringup_config, optimize
+    from orthosis_ros.recording.run_config import load_run_config
+    from orthosis_ros.ros.paths import CROUCH_GAIT_FILE, DEFAULT_GAIT_FILE
+    assert (DEFAULT_GAIT_FILE, CROUCH_GAIT_FILE) == ("gait_upright.yaml", "gait_reduced.yaml")
+    assert cli.main(["analyze", "--no-figures", "--out", str(tmp_path / "a")]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert "gait_upright.yaml" in head and "the paper: 118.5 N m" in head
+    summary = yaml.safe_load((tmp_path / "a" / "summary.json").read_text())
+    assert Path(summary["gait"]["file"]).name == "gait_upright.yaml"
+    assert Path(optimize._config_paths()["gait"]).name == "gait_upright.yaml"
+    params = bringup_config.default_params_file()
+    ns = bringup.build_parser().parse_args([])
+    assert Path(bringup_config.config_files(params, bringup_config.overrides(ns))["gait"]
+                ).name == "gait_upright.yaml"
+    assert yaml.safe_load(load_run_config(None).texts["gait"])["contact_model"] == "rollover"
+    crouch = str(CONFIG / CROUCH_GAIT_FILE)
+    for mode in ("single", "loop"):
+        ns = bringup.build_parser().parse_args(["--gait", crouch, "--mode", mode,
+                                                "--paper-clock"])
+        ov = bringup_config.overrides(ns)
+        assert {v["gait_file"] for v in ov.values()} == {str(Path(crouch).resolve())}
+        assert len(ov) == 4
+    loop = bringup_config.loop_params_file(params, ov, str(tmp_path / "loop.yaml"))
+    assert yaml.safe_load(Path(loop).read_text())["control_loop"]["ros__parameters"][
+        "gait_file"] == str(Path(crouch).resolve())
+    with pytest.raises(ValueError, match="--gait .*no such file"):
+        bringup_config.overrides(argparse.Namespace(**dict(
+            vars(bringup.build_parser().parse_args([])), gait=str(tmp_path / "none.yaml"))))
+    # the crouch gait by name: the paper's flat-foot contact and its crouched stance knee
+    rep, _ = report(BODY, load_gait(crouch), MECH, DEVICE)
+    assert rep.loading_knee_peak_deg > 45.0

@@ -54,6 +54,9 @@ from orthosis_ros.ros.msg_conv import DRIVER_STATUS_LABELS  # noqa: E402
 from orthosis_ros.ros.domain_leases import lease_domain  # noqa: E402
 
 PARAMS = "config/controller.yaml"
+#: the gait the nodes below run and are checked against (the core's on the same file)
+CROUCH_GAIT = "config/gait_reduced.yaml"
+GAIT_NODES = {"dynamics_node", "gait_phase", "safety_monitor", "sim_driver"}
 _NODE_NAMES = {"test_probe", "dynamics", "gait_phase", "safety_monitor", "sim_driver",
                "safety_monitor_inputs", "orthosis_optimize", "bringup_recorder"}
 
@@ -95,6 +98,10 @@ def ros():
         pytest.fail(f"every domain tried ({sorted(tried)}) had other participants")
 
     def start(module, **params):
+        if module in GAIT_NODES:
+            # these tests hold the nodes to the paper-contact core (evaluate_gait, its contact
+            # phases) on the crouch gait, by name since the default became the upright gait
+            params.setdefault("gait_file", CROUCH_GAIT)
         cmd = [sys.executable, "-m", f"orthosis_ros.nodes.{module}", "--ros-args",
                "--params-file", PARAMS]
         for k, v in params.items():
@@ -644,7 +651,8 @@ def test_driver_steps_a_tick_whose_command_overtook_its_reference(ros):
     from rclpy.parameter import Parameter
 
     from orthosis_ros.nodes.sim_driver import SimDriver
-    drv = SimDriver(parameter_overrides=[Parameter("autostart", value=True)])
+    drv = SimDriver(parameter_overrides=[Parameter("autostart", value=True),
+                                         Parameter("gait_file", value=CROUCH_GAIT)])
     try:
         stepped = []
         drv._advance = lambda t, stamp: stepped.append((round(t * 100), stamp.nanosec))
@@ -692,7 +700,8 @@ def test_driver_takes_up_a_published_design(ros):
     pub_design = node.create_publisher(String, DESIGN_TOPIC, qos)
     pub_design.publish(String(data=design))
     drv = SimDriver(parameter_overrides=[Parameter("autostart", value=True),
-                                         Parameter("rate_hz", value=100.0)])
+                                         Parameter("rate_hz", value=100.0),
+                                         Parameter("gait_file", value=CROUCH_GAIT)])
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     executor.add_node(drv)

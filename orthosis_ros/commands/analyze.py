@@ -50,7 +50,7 @@ from ..core.analysis_report import (PAPER, device_mapping, mechanism_limit_spans
 from ..core.body import load_body
 from ..core.device import body_with_device, device_parts, load_device
 from ..core.gait import GaitSpec, load_gait
-from ..ros.paths import config_path
+from ..ros.paths import DEFAULT_GAIT_FILE, config_path
 
 __all__ = ["EXIT_MECHANISM_LIMIT", "sample_grid", "write_trajectory", "add_arguments", "run"]
 
@@ -95,7 +95,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gait", type=Path, default=None,
                         help="gait: YAML knot table, CSV of sampled angles, or a normalised "
                         "lab table (CSV/YAML, percent of cycle; see README) "
-                        "(default: config/gait_reduced.yaml)")
+                        f"(default: config/{DEFAULT_GAIT_FILE}; the paper-contact crouch gait: "
+                        "config/gait_reduced.yaml)")
     parser.add_argument("--mechanism", type=Path, default=None,
                         help="four-bar mechanism YAML (default: config/mechanism_paper.yaml)")
     parser.add_argument("--cycle-time", type=_positive_float, default=None, metavar="S",
@@ -233,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the analysis with parsed ``args``; returns the exit status (see the module doc)."""
     paths = {
         "body": args.body or config_path("body.yaml"),
-        "gait": args.gait or config_path("gait_reduced.yaml"),
+        "gait": args.gait or config_path(DEFAULT_GAIT_FILE),
         "mechanism": args.mechanism or config_path("mechanism_paper.yaml"),
         "device": args.device or config_path("device.yaml"),
     }

@@ -79,6 +79,13 @@ def overrides(args) -> dict[str, dict]:
         "safety_monitor": dict(common, autostart=True),
         "sim_driver": dict(common, patient_share=1.0 - float(args.assist_level), autostart=True),
     }
+    gait = getattr(args, "gait", None)
+    if gait:
+        # one gait for every node (the loop refuses sections that disagree on it)
+        if not Path(gait).is_file():
+            raise ValueError(f"--gait {gait}: no such file")
+        for values in out.values():
+            values["gait_file"] = str(Path(gait).resolve())
     estimator = str(getattr(args, "estimator", DEFAULT_ESTIMATOR))
     schedule = str(getattr(args, "cadence_schedule", DEFAULT_CADENCE_SCHEDULE))
     if estimator not in ESTIMATOR_CHOICES:

@@ -57,9 +57,9 @@ STUDY_STAGES = study.STUDY_STAGES
 
 
 def _config_paths(args: Optional[argparse.Namespace] = None) -> dict[str, Path]:
-    from ..ros.paths import config_path
+    from ..ros.paths import DEFAULT_GAIT_FILE, config_path
 
-    paths = {"body": config_path("body.yaml"), "gait": config_path("gait_reduced.yaml"),
+    paths = {"body": config_path("body.yaml"), "gait": config_path(DEFAULT_GAIT_FILE),
              "optimizer": config_path("optimizer.yaml")}
     for key in paths:
         value = getattr(args, key, None) if args is not None else None
@@ -85,9 +85,9 @@ def _gait_set(args: argparse.Namespace) -> Optional[list[tuple[Path, Optional[fl
     if not files and not times:
         return None
     if not files:
-        from ..ros.paths import config_path
+        from ..ros.paths import DEFAULT_GAIT_FILE, config_path
 
-        files = [config_path("gait_reduced.yaml")]
+        files = [config_path(DEFAULT_GAIT_FILE)]
     return [(Path(f), t) for f in files for t in (times or [None])]
 
 
@@ -370,7 +370,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``orthosis optimize``."""
     parser.add_argument("--body", type=Path, default=None, help="body YAML (config/body.yaml)")
     parser.add_argument("--gait", type=Path, action="append", default=None,
-                        help="gait YAML or CSV (config/gait_reduced.yaml); repeat for a robust "
+                        help="gait YAML or CSV (config/gait_upright.yaml; the crouch gait: "
+                        "config/gait_reduced.yaml); repeat for a robust "
                         "design over several gaits (overrides the config's gaits:)")
     parser.add_argument("--cycle-times", type=float, nargs="+", default=None, metavar="S",
                         help="play each gait at these cycle times too (robust design over "

@@ -9,9 +9,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["PACKAGE_NAME", "share_dir", "config_dir", "config_path"]
+__all__ = ["PACKAGE_NAME", "DEFAULT_GAIT_FILE", "CROUCH_GAIT_FILE", "share_dir", "config_dir",
+           "config_path"]
 
 PACKAGE_NAME = "orthosis_ros"
+#: The default gait in ``config/``: upright, heel strike and rollover (issue 10 item 6). Every
+#: command and node loads it unless given a gait (``--gait``, the nodes' ``gait_file``).
+DEFAULT_GAIT_FILE = "gait_upright.yaml"
+#: The paper-contact crouch gait (the default until issue 10 item 6), by name only: the
+#: comparisons with the paper's flat-foot tables run on it.
+CROUCH_GAIT_FILE = "gait_reduced.yaml"
 _REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -45,7 +52,7 @@ def share_dir() -> Path:
 
 
 def config_dir() -> Path:
-    """The directory holding the default configs (``body.yaml``, ``gait_reduced.yaml``, ...)."""
+    """The directory holding the default configs (``body.yaml``, ``gait_upright.yaml``, ...)."""
     return share_dir() / "config"
 
 
