@@ -360,7 +360,10 @@ class ControlLoop:
             ql, qdl = q.tolist(), qd.tolist()
             finite = all(math.isfinite(x) for x in ql + qdl)
             self.knee_q, self.knee_qd = (ql, qdl) if finite else (None, None)
-            if finite:
+            # the balance is the reference posture's at the tick with the measured knees: once
+            # the gait has finished the body no longer follows a reference (the guard holds
+            # the knees and ramps to zero), so it is not judged then (the knees' own limits are)
+            if finite and self.finished_ticks == 0:
                 zmp, dbm = self.balance(tick.t_cycle_s, q, qd)
             conds = self.safety.conditions(
                 dbm_m=None if math.isnan(dbm) else dbm, knee_q_rad=q, knee_qd_rad_s=qd,

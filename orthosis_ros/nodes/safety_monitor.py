@@ -27,7 +27,8 @@ driver's latch from the graph, only from the driver's status. A fresh driver tak
 come; a latched driver keeps its latch. ``expect_driver`` false is for a monitor run without
 a driver (a test of the monitor alone, a bag replay): it then awaits the driver only while a
 driver status publisher is in the graph.
-``gait/finished``: the gait's inputs stop, by design: they are no longer judged stale. The
+``gait/finished``: the gait's inputs stop, by design: they are no longer judged stale, nor is
+the balance (the reference posture no longer describes the body; the knees' limits are). The
 logic is :class:`orthosis_ros.control.safety.SafetyLogic`; evaluation on
 every
 joint state, and while the joint states are silent, on a timer.
@@ -82,6 +83,7 @@ from ..control.driver_guard import stale_limit_s
 from ..control.safety import (MeasuredBalance, SafetyLevel, SafetyLimits, SafetyLogic,
                               StuckEncoder, measured_balance)
 from ..ros.params import ParamSpec, config_path, declare_all
+from ..ros.paths import DEFAULT_GAIT_FILE
 from ..ros.graph import PolledInputs, add_connections_service
 from ..ros.node_help import exit_for_help
 from ..ros.spin import run_node
@@ -125,7 +127,7 @@ SPECS = {
                                read_only=True),
     "autostart": ParamSpec(False, "configure and activate at start-up", read_only=True),
     "body_file": ParamSpec("", "body YAML; empty: config/body.yaml"),
-    "gait_file": ParamSpec("", "gait YAML; empty: config/gait_reduced.yaml"),
+    "gait_file": ParamSpec("", "gait YAML; empty: config/" + DEFAULT_GAIT_FILE),
     "mechanism_file": ParamSpec("", "four-bar YAML (its parts' mass); empty: "
                                 "config/mechanism_paper.yaml"),
     "device_file": ParamSpec("", "the orthosis's parts, in the measured ZMP and DBM; empty: "
@@ -195,7 +197,7 @@ class SafetyMonitor(LifecycleNode):
             load_body(p["body_file"] or config_path("body.yaml")),
             load_device_option(p["device_file"] or config_path("device.yaml")),
             fb.load_mechanism(p["mechanism_file"] or config_path("mechanism_paper.yaml")))
-        self.gait = load_gait(p["gait_file"] or config_path("gait_reduced.yaml"),
+        self.gait = load_gait(p["gait_file"] or config_path(DEFAULT_GAIT_FILE),
                               cycle_time_s=p["cycle_time_s"])
         self.logic = SafetyLogic(self._limits(p))
         try:  # the reference gait on the tick grid: ~10 us per joint state instead of ~0.4 ms
@@ -419,7 +421,11 @@ class SafetyMonitor(LifecycleNode):
         if msg is not None and len(msg.name) > 2 and MOTOR_CURRENT_NAMES[0] in msg.name:
             self.current = joint_state_arrays(msg, MOTOR_CURRENT_NAMES)[2]
         dbm = None
-        if self.t_cycle is not None and np.all(np.isfinite(q)) and np.all(np.isfinite(qd)):
+        # the balance is the reference posture's at the phase with the measured knees: after
+        # the gait has finished the body follows no reference (the driver holds the knees and
+        # ramps to zero), so it is not judged then; the knees' own limits still are
+        if (not self.gait_finished and self.t_cycle is not None and np.all(np.isfinite(q))
+                and np.all(np.isfinite(qd))):
             zmp, dbm = self.balance(self.t_cycle, q, qd)
             pt = self.msg_zmp  # reused: publish serialises at once
             pt.header.stamp = stamp
