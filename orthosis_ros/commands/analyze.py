@@ -219,7 +219,12 @@ def _headline(summary: dict[str, Any]) -> str:
                      f" N m without; the paper: "
                      f"{PAPER['max_abs_knee_torque_without_nmm'] / 1e3:.1f}"
                      f" N m ({Path(g['file']).name}, stance knee peak flexion "
-                     f"{g['stance_knee_peak_flexion_deg']:.1f} deg at the samples)")
+                     + (f"{g['loading_single_support_knee_peak_flexion_deg']:.1f} deg to the "
+                        "other heel strike, "
+                        if g.get("loading_single_support_knee_peak_flexion_deg") is not None
+                        else "")
+                     + f"{g['stance_knee_peak_flexion_deg']:.1f} deg to toe-off, at the "
+                     "samples)")
     lim = summary["mechanism_limits"]
     if lim["spans"]:
         counts = {k: sum(1 for sp in lim["spans"] if sp["limit"] == k)
