@@ -162,15 +162,17 @@ def test_analyze_prints_the_peak_beside_the_papers(tmp_path, capsys):
 
 
 def test_it_is_the_default_and_the_crouch_gait_is_one_by_name(tmp_path, capsys):
-    """Without a gait, analyze, optimize, bringup (every node's gait_file) and a bag without
-    its configs load config/gait_upright.yaml; ``--gait config/gait_reduced.yaml`` gives the
-    crouch gait to every node of a bringup, the loop's parameters included."""
+    """Without a gait, analyze and optimize load config/gait_upright.yaml. The nodes and
+    bringup (and a bag without its configs) run the crouch gait for now (RUN_GAIT_FILE: the
+    main job on the upright gait de-energises a knee by the torque residual after the cadence
+    step, README); ``--gait`` gives one gait to every node of a bringup, the loop's too."""
     import argparse
 
     from orthosis_ros.commands import bringup, bringup_config, optimize
     from orthosis_ros.recording.run_config import load_run_config
-    from orthosis_ros.ros.paths import CROUCH_GAIT_FILE, DEFAULT_GAIT_FILE
+    from orthosis_ros.ros.paths import CROUCH_GAIT_FILE, DEFAULT_GAIT_FILE, RUN_GAIT_FILE
     assert (DEFAULT_GAIT_FILE, CROUCH_GAIT_FILE) == ("gait_upright.yaml", "gait_reduced.yaml")
+    assert RUN_GAIT_FILE == CROUCH_GAIT_FILE
     assert cli.main(["analyze", "--no-figures", "--out", str(tmp_path / "a")]) == 0
     head = capsys.readouterr().out.splitlines()[0]
     assert "gait_upright.yaml" in head and "the paper: 118.5 N m" in head
@@ -180,21 +182,25 @@ def test_it_is_the_default_and_the_crouch_gait_is_one_by_name(tmp_path, capsys):
     params = bringup_config.default_params_file()
     ns = bringup.build_parser().parse_args([])
     assert Path(bringup_config.config_files(params, bringup_config.overrides(ns))["gait"]
-                ).name == "gait_upright.yaml"
-    assert yaml.safe_load(load_run_config(None).texts["gait"])["contact_model"] == "rollover"
-    crouch = str(CONFIG / CROUCH_GAIT_FILE)
+                ).name == RUN_GAIT_FILE
+    assert load_run_config(None).texts["gait"] == (CONFIG / RUN_GAIT_FILE).read_text()
+    upright = str(CONFIG / DEFAULT_GAIT_FILE)
     for mode in ("single", "loop"):
-        ns = bringup.build_parser().parse_args(["--gait", crouch, "--mode", mode,
+        ns = bringup.build_parser().parse_args(["--gait", upright, "--mode", mode,
                                                 "--paper-clock"])
         ov = bringup_config.overrides(ns)
-        assert {v["gait_file"] for v in ov.values()} == {str(Path(crouch).resolve())}
+        assert {v["gait_file"] for v in ov.values()} == {str(Path(upright).resolve())}
         assert len(ov) == 4
+        assert Path(bringup_config.config_files(params, ov)["gait"]).name == DEFAULT_GAIT_FILE
     loop = bringup_config.loop_params_file(params, ov, str(tmp_path / "loop.yaml"))
     assert yaml.safe_load(Path(loop).read_text())["control_loop"]["ros__parameters"][
-        "gait_file"] == str(Path(crouch).resolve())
+        "gait_file"] == str(Path(upright).resolve())
     with pytest.raises(ValueError, match="--gait .*no such file"):
         bringup_config.overrides(argparse.Namespace(**dict(
             vars(bringup.build_parser().parse_args([])), gait=str(tmp_path / "none.yaml"))))
-    # the crouch gait by name: the paper's flat-foot contact and its crouched stance knee
-    rep, _ = report(BODY, load_gait(crouch), MECH, DEVICE)
-    assert rep.loading_knee_peak_deg > 45.0
+    # the crouch gait by name in analyze: the paper's flat-foot contact, its crouched knee
+    assert cli.main(["analyze", "--no-figures", "--gait", str(CONFIG / CROUCH_GAIT_FILE),
+                     "--out", str(tmp_path / "c")]) == 0
+    summary = yaml.safe_load((tmp_path / "c" / "summary.json").read_text())
+    assert summary["gait"]["contact_model"] == "paper"
+    assert summary["gait"]["stance_knee_peak_flexion_deg"] > 45.0

@@ -89,8 +89,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--params-file", default=None, help="default: config/controller.yaml")
     p.add_argument("--gait", metavar="YAML", default=None,
                    help="the gait every node runs (their gait_file); default: the params "
-                        "file's, else config/gait_upright.yaml; the paper-contact crouch gait: "
-                        "config/gait_reduced.yaml")
+                        "file's, else config/gait_reduced.yaml (the crouch gait, for now: "
+                        "README, 'The upright gait'); the upright gait: "
+                        "config/gait_upright.yaml")
     p.add_argument("--run-token", default="",
                    help="the token every command, reference and heartbeat of this run carries "
                         "(the driver refuses messages without it); default: a random one")

@@ -78,7 +78,7 @@ from ..core.gait import load_gait
 from ..ros import topics
 from ..ros.graph import add_connections_service
 from ..ros.params import ParamSpec, config_path, declare_all
-from ..ros.paths import DEFAULT_GAIT_FILE
+from ..ros.paths import RUN_GAIT_FILE
 from ..ros.spin import run_node
 from ..ros.takeup import DesignTakeUp, build_pinion_columns, knee_inputs, with_pinion_columns
 from ..ros.topics import DESIGN_TOPIC, design_qos
@@ -261,7 +261,7 @@ class ControlLoopNode(LoopObservation, ObserverLink, LifecycleNode):
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         lp = self.p["loop"]
         body = load_body(lp["body_file"] or config_path("body.yaml"))
-        gait = load_gait(lp["gait_file"] or config_path(DEFAULT_GAIT_FILE),
+        gait = load_gait(lp["gait_file"] or config_path(RUN_GAIT_FILE),
                          cycle_time_s=lp["cycle_time_s"])
         mech = fb.load_mechanism(lp["mechanism_file"] or config_path("mechanism_paper.yaml"))
         device = load_device_option(lp["device_file"] or config_path("device.yaml"))

@@ -45,7 +45,7 @@ from ..ros.msg_conv import KNEE_NAMES, PINION_NAMES, joint_state_arrays
 from ..ros import topics
 from ..ros.topics import DESIGN_TOPIC, design_qos
 from ..ros.params import ParamSpec, config_path, declare_all
-from ..ros.paths import DEFAULT_GAIT_FILE
+from ..ros.paths import RUN_GAIT_FILE
 from ..ros.graph import add_connections_service
 from ..ros.node_help import exit_for_help
 from ..ros.spin import run_node
@@ -67,7 +67,7 @@ SPECS = {
                               "phase and cadence (gait/estimate), time-scaled feed-forward"),
     "run_token": ParamSpec("", "per-run token: the frame_id of the commands", read_only=True),
     "body_file": ParamSpec("", "body YAML; empty: config/body.yaml"),
-    "gait_file": ParamSpec("", "gait YAML; empty: config/" + DEFAULT_GAIT_FILE),
+    "gait_file": ParamSpec("", "gait YAML; empty: config/" + RUN_GAIT_FILE),
     "mechanism_file": ParamSpec("", "four-bar YAML; empty: config/mechanism_paper.yaml"),
     "device_file": ParamSpec("", "the orthosis's parts (its own mass, worn on the leg); empty: "
                              "config/device.yaml; 'none': the paper's model without it"),
@@ -80,7 +80,7 @@ class DynamicsNode(Node):
         self.p = declare_all(self, SPECS, self._cross_check)
         add_connections_service(self)
         body = load_body(self.p["body_file"] or config_path("body.yaml"))
-        gait = load_gait(self.p["gait_file"] or config_path(DEFAULT_GAIT_FILE),
+        gait = load_gait(self.p["gait_file"] or config_path(RUN_GAIT_FILE),
                          cycle_time_s=self.p["cycle_time_s"])
         mech = fb.load_mechanism(self.p["mechanism_file"] or config_path("mechanism_paper.yaml"))
         device = load_device_option(self.p["device_file"] or config_path("device.yaml"))

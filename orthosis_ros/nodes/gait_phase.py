@@ -51,7 +51,7 @@ from ..core.time_scaling import phase_table
 from ..core.kinematics import JOINTS
 from ..ros.msg_conv import reference_msg
 from ..ros.params import ParamSpec, config_path, declare_all
-from ..ros.paths import DEFAULT_GAIT_FILE
+from ..ros.paths import RUN_GAIT_FILE
 from ..ros.graph import add_connections_service
 from ..ros.node_help import exit_for_help
 from ..ros.spin import run_node
@@ -72,7 +72,7 @@ SPECS = {
                          25.0, 1000.0, read_only=True),
     "cycle_time_s": ParamSpec(8.0, "gait cycle time (s), rescales the gait", 0.5, 60.0,
                               read_only=True),
-    "gait_file": ParamSpec("", "gait YAML; empty: config/" + DEFAULT_GAIT_FILE),
+    "gait_file": ParamSpec("", "gait YAML; empty: config/" + RUN_GAIT_FILE),
     "cycles": ParamSpec(0, "stop after this many cycles; 0 runs until stopped (applied live)",
                         0, 1000000),
     "autostart": ParamSpec(True, "start publishing at once; set true live, it starts an idle "
@@ -97,7 +97,7 @@ class GaitPhasePublisher(Node):
         super().__init__("gait_phase", **kwargs)
         self.p = declare_all(self, SPECS, self._cross_check)
         add_connections_service(self)
-        self.gait = load_gait(self.p["gait_file"] or config_path(DEFAULT_GAIT_FILE),
+        self.gait = load_gait(self.p["gait_file"] or config_path(RUN_GAIT_FILE),
                               cycle_time_s=self.p["cycle_time_s"])
         ticks = self.p["cycle_time_s"] * self.p["rate_hz"]
         self.n_per_cycle = int(round(ticks))

@@ -83,7 +83,7 @@ from ..control.driver_guard import stale_limit_s
 from ..control.safety import (MeasuredBalance, SafetyLevel, SafetyLimits, SafetyLogic,
                               StuckEncoder, measured_balance)
 from ..ros.params import ParamSpec, config_path, declare_all
-from ..ros.paths import DEFAULT_GAIT_FILE
+from ..ros.paths import RUN_GAIT_FILE
 from ..ros.graph import PolledInputs, add_connections_service
 from ..ros.node_help import exit_for_help
 from ..ros.spin import run_node
@@ -127,7 +127,7 @@ SPECS = {
                                read_only=True),
     "autostart": ParamSpec(False, "configure and activate at start-up", read_only=True),
     "body_file": ParamSpec("", "body YAML; empty: config/body.yaml"),
-    "gait_file": ParamSpec("", "gait YAML; empty: config/" + DEFAULT_GAIT_FILE),
+    "gait_file": ParamSpec("", "gait YAML; empty: config/" + RUN_GAIT_FILE),
     "mechanism_file": ParamSpec("", "four-bar YAML (its parts' mass); empty: "
                                 "config/mechanism_paper.yaml"),
     "device_file": ParamSpec("", "the orthosis's parts, in the measured ZMP and DBM; empty: "
@@ -197,7 +197,7 @@ class SafetyMonitor(LifecycleNode):
             load_body(p["body_file"] or config_path("body.yaml")),
             load_device_option(p["device_file"] or config_path("device.yaml")),
             fb.load_mechanism(p["mechanism_file"] or config_path("mechanism_paper.yaml")))
-        self.gait = load_gait(p["gait_file"] or config_path(DEFAULT_GAIT_FILE),
+        self.gait = load_gait(p["gait_file"] or config_path(RUN_GAIT_FILE),
                               cycle_time_s=p["cycle_time_s"])
         self.logic = SafetyLogic(self._limits(p))
         try:  # the reference gait on the tick grid: ~10 us per joint state instead of ~0.4 ms

@@ -91,7 +91,7 @@ from ..ros.topics import DESIGN_TOPIC, design_qos, latched_qos
 from ..sim.plant import KneePlant, MotorConfig
 from ..sim.wearer import SensorConfig, Wearer, parse_cadence_schedule
 from ..ros.params import ParamSpec, config_path, declare_all
-from ..ros.paths import DEFAULT_GAIT_FILE
+from ..ros.paths import RUN_GAIT_FILE
 from ..ros.graph import add_connections_service
 from ..ros.node_help import exit_for_help
 from ..ros.spin import run_node
@@ -167,7 +167,7 @@ SPECS = {
     "sensor_noise": ParamSpec(True, "wearer's sensors with noise, quantisation and delay"),
     "autostart": ParamSpec(False, "configure and activate at start-up", read_only=True),
     "body_file": ParamSpec("", "body YAML; empty: config/body.yaml"),
-    "gait_file": ParamSpec("", "gait YAML; empty: config/" + DEFAULT_GAIT_FILE),
+    "gait_file": ParamSpec("", "gait YAML; empty: config/" + RUN_GAIT_FILE),
     "mechanism_file": ParamSpec("", "four-bar YAML; empty: config/mechanism_paper.yaml"),
     "device_file": ParamSpec("", "the orthosis's parts, worn by the simulated leg; empty: "
                              "config/device.yaml; 'none': the leg without it"),
@@ -219,7 +219,7 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         p = self.p
         body = load_body(p["body_file"] or config_path("body.yaml"))
-        gait = load_gait(p["gait_file"] or config_path(DEFAULT_GAIT_FILE),
+        gait = load_gait(p["gait_file"] or config_path(RUN_GAIT_FILE),
                          cycle_time_s=p["cycle_time_s"])
         mech = fb.load_mechanism(p["mechanism_file"] or config_path("mechanism_paper.yaml"))
         # the simulated leg wears the brace of the start-up design (a design taken up later

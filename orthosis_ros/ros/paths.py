@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["PACKAGE_NAME", "DEFAULT_GAIT_FILE", "CROUCH_GAIT_FILE", "share_dir", "config_dir",
-           "config_path"]
+__all__ = ["PACKAGE_NAME", "DEFAULT_GAIT_FILE", "CROUCH_GAIT_FILE", "RUN_GAIT_FILE", "share_dir",
+           "config_dir", "config_path"]
 
 PACKAGE_NAME = "orthosis_ros"
 #: The default gait in ``config/``: upright, heel strike and rollover (issue 10 item 6). Every
@@ -19,6 +19,13 @@ DEFAULT_GAIT_FILE = "gait_upright.yaml"
 #: The paper-contact crouch gait (the default until issue 10 item 6), by name only: the
 #: comparisons with the paper's flat-foot tables run on it.
 CROUCH_GAIT_FILE = "gait_reduced.yaml"
+#: The gait the nodes and ``orthosis bringup`` run unless given one: the crouch gait for now.
+#: On the upright gait the main job (bringup's defaults: the simulated wearer, the EKF, the
+#: 25 % cadence step) de-energises a knee by the driver's torque residual (an actuator fault)
+#: after the cadence step, while its --paper-clock runs have no safety event (README, "The
+#: upright gait"); safety first: the default run stays on the gait that passes until that is
+#: understood. ``--gait config/gait_upright.yaml`` (bringup) or ``gait_file`` runs it.
+RUN_GAIT_FILE = CROUCH_GAIT_FILE
 _REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
