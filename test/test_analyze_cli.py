@@ -322,10 +322,10 @@ def write_mechanism(path, **changes):
     return path
 
 
-def knee_angle(t):
+def knee_angle(t, gait_path=DEFAULT_GAIT):
     """The analysis's right knee angle at times t (rad), from the core."""
     body = load_body(CONFIG / "body.yaml")
-    a = analyze_gait(body, load_gait(DEFAULT_GAIT), None, np.atleast_1d(t))
+    a = analyze_gait(body, load_gait(gait_path), None, np.atleast_1d(t))
     return a.samples.q[:, JOINTS.index("right_knee")]
 
 
@@ -333,12 +333,15 @@ def test_gait_past_a_dead_point_writes_everything_and_reports_the_spans(tmp_path
     """Mounting angle 50 deg: the rocker passes the 90 deg dead point whenever the knee flexes
     past 40 deg. Exit status 3, every file and figure written, the spans in summary.json with
     times where the knee crosses the limit (checked by root-finding on the core's knee angle),
-    the knee range and the limit's name; the pinion columns are NaN inside, finite outside."""
+    the knee range and the limit's name; the pinion columns are NaN inside, finite outside.
+    On the crouch gait by name: its knee passes 40 deg in stance and in swing (two spans a
+    side); the upright default's only in swing."""
     from scipy.optimize import brentq
 
     mech = write_mechanism(tmp_path / "m.yaml", mounting_angle_deg=50.0)
     out = tmp_path / "o"
-    assert cli.main(["analyze", "--mechanism", str(mech), "--out", str(out)]) == 3
+    assert cli.main(["analyze", "--mechanism", str(mech), "--gait", str(CROUCH_GAIT),
+                     "--out", str(out)]) == 3
     err = capsys.readouterr().err
     assert "Traceback" not in err
     assert "dead_point" in err and "exit status 3" in err
@@ -359,12 +362,13 @@ def test_gait_past_a_dead_point_writes_everything_and_reports_the_spans(tmp_path
         for edge in ("start_s", "end_s"):
             t0 = s[edge]
             if 0.0 < t0 < 8.0:  # not cut by the cycle's ends
-                root = brentq(lambda t: knee_angle(t)[0] - knee_limit, t0 - 0.01, t0 + 0.01)
+                root = brentq(lambda t: knee_angle(t, CROUCH_GAIT)[0] - knee_limit, t0 - 0.01,
+                              t0 + 0.01)
                 assert t0 == pytest.approx(root, abs=2e-4), edge
     _, _, cols = read_trajectory(out / "trajectory.csv")
     t = floats(cols, "t")
     pin = floats(cols, "pinion_torque_right")
-    knee = knee_angle(t)
+    knee = knee_angle(t, CROUCH_GAIT)
     inside = knee > knee_limit + 1e-6
     outside = knee < knee_limit - 1e-6
     assert inside.any() and outside.any()
