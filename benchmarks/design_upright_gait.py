@@ -1,21 +1,32 @@
 """Search the upright gait's design parameters (core.gait_design_upright) under the run's limits.
 
-Minimises the peak knee torque (paper's body with the orthosis's mass, the paper's four-bar) by
-Nelder-Mead over :class:`UprightGaitDesign`'s shape parameters (cycle time and stride fixed at
-the paper's 8 s and 780 mm), with penalties on, measured on a ``--grid-ms`` grid through every
-knot and event on both sides (:func:`.gait_metrics.check_times`):
+Maximises the minimum DBM (``--objective dbm``, the default: among the designs that hold every
+limit, the one with the most balance margin) or minimises the peak knee torque (``--objective
+torque``), paper's body with the orthosis's mass, the paper's four-bar, by Nelder-Mead over
+:class:`UprightGaitDesign`'s shape parameters (cycle time and stride fixed at the paper's 8 s and
+780 mm), with penalties on, measured on a ``--grid-ms`` grid through every knot and event on
+both sides (:func:`.gait_metrics.check_times`):
 
 * the right knee's flexion over the whole stance, heel strike to toe-off (or with
   ``--knee-over loading`` to the other heel strike), above ``--knee-max``;
-* the pinion speed above ``--rpm-max`` (the motor's 151.5 rpm less a margin);
+* the pinion speed above ``--rpm-max`` (the motor's 151.5 rpm less a margin; the grid's peak
+  is a few rpm under the refined one);
 * the four-bar's dead-point margin under ``--dead-min`` and any knee outside the rocker range;
 * the DBM under ``--dbm-min`` (with the device; the monitor warns under 30 mm);
+* the stance knee past 20 deg (pre-swing) carrying more than ``--preswing-share`` of the peak
+  knee torque (a loaded bent knee is the crouch again);
+* the trunk's swing with the step over ``--lean-amp-max`` or its lean over ``--lean-max``;
 * the hip out of a leg's reach, the swing foot under 15 mm in mid-swing, a foot sliding or
   sinking in double support, and a landing foot off the floor.
 
-Prints the best design as Python keyword arguments; the final numbers are measured again on the
-1 ms grid by ``benchmarks/compare_gaits.py`` and ``test/test_gait_upright.py``.
-Run: ``.venv/bin/python benchmarks/design_upright_gait.py [--iters 800]``.
+The first four are weighted so that a degree, 10 rpm or 10 mm over a limit costs more than the
+objective can gain. Prints each better design's figures and writes it as JSON (``--out``; feed
+it back with ``--start``); the final numbers are measured again on the 1 ms grid by
+``benchmarks/compare_gaits.py`` and ``test/test_gait_upright.py``. The defaults of
+:class:`UprightGaitDesign`: ``--all --objective dbm --knee-over loading --knee-max 19.6
+--dbm-min 40 --rpm-max 130`` from a start built by hand (see the module's docstring).
+Run: ``.venv/bin/python benchmarks/design_upright_gait.py [--iters 800]`` (one process,
+0.15-0.5 s a design).
 """
 
 from __future__ import annotations

@@ -253,7 +253,8 @@ def test_csv_of_dense_samples_reproduces_the_default_torques(tmp_path, crouch_an
     """
     a = crouch_analysis  # a CSV gait has the paper's contact: the crouch gait's samples
     # the gait's own angles (before the analysis closes the double-support loop)
-    write_gait_csv(tmp_path / "dense.csv", a.t[:-1], evaluate_gait(load_gait(CROUCH_GAIT), a.t[:-1]).q)
+    write_gait_csv(tmp_path / "dense.csv", a.t[:-1],
+                   evaluate_gait(load_gait(CROUCH_GAIT), a.t[:-1]).q)
     assert cli.main(["analyze", "--gait", str(tmp_path / "dense.csv"),
                      "--double-support-fraction", "0.75", "--load-sharing", "equal",
                      "--out", str(tmp_path / "o"), "--no-figures"]) == 0

@@ -24,18 +24,22 @@ the two legs agree on the body in double support by construction:
   rear ankle's circle to the front one's across heel strike; the trunk leans by ``lean_deg``
   plus one harmonic of the step; the swing ankle is held within ``swing_knee_min_deg``'s reach.
 
-The defaults were found by Nelder-Mead over these parameters on the peak knee torque plus
-penalties (stance knee above 19.5 deg from heel strike to the other heel strike, DBM under 30 mm,
-any knee under 12 deg or over 52 deg, the hip out of a leg's reach, the swing foot under 15 mm in
-mid-swing), evaluated on a 5 ms grid, then ``stance_knee_deg`` lowered by hand to 17.3 deg for
-margin. That design drove the paper's pinion to 162.7 rpm in terminal swing, over the motor and
-gearhead's 151.5 rpm (``config/optimizer.yaml``): the knee extends fast there, near the
-four-bar's dead point at 10.2 deg, where the pinion turns fastest per degree. ``swing_timing``
-(1.2951 -> 1.85) and ``swing_knee_min_deg`` (12.97 -> 13.5) were then set by hand to bring the
-pinion's peak between the samples (:func:`.gait_extremes.pinion_speed_peak`) to 135.9 rpm, under
-the optimiser's held 143.9 rpm (5 % margin), and the dead-point margin to 3.3 deg, with the
-stance knee, DBM and torque unchanged (``benchmarks/design_upright_gait.py`` searches the
-parameters under all of these). ``test/test_gait_upright.py`` holds the result on a 1 ms grid.
+The defaults were found by ``benchmarks/design_upright_gait.py`` (Nelder-Mead over every
+parameter but the cycle, the stride, the knot step and the blend delay, on a 10 ms grid through
+every knot and event): the largest minimum DBM with the orthosis's mass, under penalties steep
+enough to act as limits: the stance knee over 19.6 deg from heel strike to the other heel
+strike, the pinion over 130 rpm on the grid, the four-bar's dead-point margin under 2.5 deg,
+any knee under 12 or over 52 deg, the hip out of a leg's reach, the swing foot under 15 mm in
+mid-swing, a footprint sliding or a landing foot off the floor, the trunk swinging more than
++-6 deg or leaning more than 15 deg, and the stance knee past 20 deg in pre-swing carrying more
+than 0.3 of the peak knee torque. It started from the first design (DBM 23.2 mm) with the hip
+moved back at heel strike, forward at toe-off, a longer double support, a steeper heel strike
+and the lean's harmonic turned to be least before heel strike (the physics: at this pace the
+ZMP is nearly the centre of mass's projection, and in single support that must stay over the
+one 260 mm foot with the margin, so most of the step is crossed in double support); the swing
+bump was lowered by hand on the way (47.6 -> 37 mm: the pinion 137.4 -> 134.0 rpm) before the
+last search. ``test/test_gait_upright.py`` holds the result on a 1 ms grid: DBM 41.8 mm,
+stance knee 19.41 deg to the other heel strike, pinion 122.1 rpm between the samples.
 The Akima knots are the inverse kinematics of the plan, written every ``knot_dt_s`` plus the
 contact switches.
 Run ``python -m orthosis_ros.core.gait_design_upright`` to rewrite the YAML.
