@@ -231,9 +231,10 @@ def test_drive_applies_the_guards_torque_through_the_ratio_and_its_reaction():
 
 # --- the loop ---------------------------------------------------------------------------------
 
-def _loop(rate_hz=100.0, cycle_time_s=8.0, stale_periods=10, overrun=10, driver=None):
+def _loop(rate_hz=100.0, cycle_time_s=8.0, stale_periods=10, overrun=10, driver=None,
+          gait_file="gait_reduced.yaml"):
     body = load_body(REPO_ROOT / "config" / "body.yaml")
-    gait = load_gait(REPO_ROOT / "config" / "gait_reduced.yaml", cycle_time_s=cycle_time_s)
+    gait = load_gait(REPO_ROOT / "config" / gait_file, cycle_time_s=cycle_time_s)
     mech = fb.load_mechanism(REPO_ROOT / "config" / "mechanism_paper.yaml")
     vp = dict(DRIVER_P, rate_hz=rate_hz, **(driver or {}))
     table = reference_table(body, gait, mech, rate_hz)
@@ -242,7 +243,10 @@ def _loop(rate_hz=100.0, cycle_time_s=8.0, stale_periods=10, overrun=10, driver=
                   SensorFaults(vp, 0), partial(winding_step, motor), np.full(2, 25.0))
     sp = {"stale_periods": stale_periods, "heartbeat_period_s": 0.01,
           "diagnostics_period_s": 1.0, "overrun_fault_periods": overrun}
-    loop = ControlLoop(GaitClock(gait, rate_hz), AssistController(body, gait, mech, rate_hz,
+    # a rollover gait's clock places its feet with the body (the paper's needs none)
+    clock_body = body if gait.contact_model == "rollover" else None
+    loop = ControlLoop(GaitClock(gait, rate_hz, body=clock_body),
+                       AssistController(body, gait, mech, rate_hz,
                                                                    ControllerConfig()),
                        drive, SafetyLogic(SafetyLimits(escalate_after=100)),
                        MeasuredBalance(body, gait, rate_hz), sp, ObservationRing(4096))
@@ -251,6 +255,34 @@ def _loop(rate_hz=100.0, cycle_time_s=8.0, stale_periods=10, overrun=10, driver=
 
 def _rows(loop):
     return np.array([r for r in loop.ring.take()], dtype=float)
+
+
+def test_the_balance_is_not_judged_after_the_gait():
+    """The upright gait's cycle ends in single support, just before heel strike: after the
+    last tick the guard holds the knees at full strength (its ramp waits for double support)
+    while the plant goes on at that tick, and the stance knee drifts; the DBM of the reference
+    posture at the last tick with those knees (what the monitor would judge) falls through the
+    margin. It is recorded but not judged once the gait has finished: no event; during the gait
+    the measured DBM holds the design's margin (41.8 mm at the ticks, config/gait_upright.yaml)."""
+    rate = 100.0
+    loop = _loop(rate_hz=rate, gait_file="gait_upright.yaml")
+    loop.clock.cycles = 1
+    n_gait = int(8.0 * rate)
+    t = [0.0]
+    loop._now = lambda: t[0]
+    for i in range(n_gait + 60):
+        t[0] = i / rate
+        assert loop.step(i * 10_000_000)
+    r = _rows(loop)
+    c = COL
+    fin = r[:, c["finished"]] > 0
+    assert fin[n_gait:].all() and not fin[:n_gait].any()
+    assert loop.log == [] and np.all(r[:, c["level"]] == float(SafetyLevel.OK))
+    during = r[~fin & (r[:, c["evaluated"]] > 0), c["dbm_m"]]
+    assert during.size > 0.9 * n_gait and np.nanmin(during) >= 0.035
+    # recorded after the gait (the last tick's posture with the drifting knees), not judged
+    after = r[fin, c["dbm_m"]]
+    assert np.all(np.isfinite(after)) and after.min() < 0.020
 
 
 def test_loop_overrun_beyond_the_limit_is_a_latched_stale_fault_reset_as_the_monitor():

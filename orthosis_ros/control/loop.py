@@ -360,13 +360,15 @@ class ControlLoop:
             ql, qdl = q.tolist(), qd.tolist()
             finite = all(math.isfinite(x) for x in ql + qdl)
             self.knee_q, self.knee_qd = (ql, qdl) if finite else (None, None)
+            if finite:
+                zmp, dbm = self.balance(tick.t_cycle_s, q, qd)
             # the balance is the reference posture's at the tick with the measured knees: once
             # the gait has finished the body no longer follows a reference (the guard holds
-            # the knees and ramps to zero), so it is not judged then (the knees' own limits are)
-            if finite and self.finished_ticks == 0:
-                zmp, dbm = self.balance(tick.t_cycle_s, q, qd)
+            # the knees and ramps to zero), so it is recorded but not judged then (the knees'
+            # own limits are)
+            judged = math.isfinite(dbm) and self.finished_ticks == 0
             conds = self.safety.conditions(
-                dbm_m=None if math.isnan(dbm) else dbm, knee_q_rad=q, knee_qd_rad_s=qd,
+                dbm_m=dbm if judged else None, knee_q_rad=q, knee_qd_rad_s=qd,
                 knee_torque_nm=self.torque, motor_current_a=self.current, stale=bool(stale))
             age = (skipped + 1) * period if stale else math.nan
         else:

@@ -28,7 +28,8 @@ come; a latched driver keeps its latch. ``expect_driver`` false is for a monitor
 a driver (a test of the monitor alone, a bag replay): it then awaits the driver only while a
 driver status publisher is in the graph.
 ``gait/finished``: the gait's inputs stop, by design: they are no longer judged stale, nor is
-the balance (the reference posture no longer describes the body; the knees' limits are). The
+the balance (published, but the reference posture no longer describes the body; the knees'
+limits are judged). The
 logic is :class:`orthosis_ros.control.safety.SafetyLogic`; evaluation on
 every
 joint state, and while the joint states are silent, on a timer.
@@ -421,11 +422,7 @@ class SafetyMonitor(LifecycleNode):
         if msg is not None and len(msg.name) > 2 and MOTOR_CURRENT_NAMES[0] in msg.name:
             self.current = joint_state_arrays(msg, MOTOR_CURRENT_NAMES)[2]
         dbm = None
-        # the balance is the reference posture's at the phase with the measured knees: after
-        # the gait has finished the body follows no reference (the driver holds the knees and
-        # ramps to zero), so it is not judged then; the knees' own limits still are
-        if (not self.gait_finished and self.t_cycle is not None and np.all(np.isfinite(q))
-                and np.all(np.isfinite(qd))):
+        if self.t_cycle is not None and np.all(np.isfinite(q)) and np.all(np.isfinite(qd)):
             zmp, dbm = self.balance(self.t_cycle, q, qd)
             pt = self.msg_zmp  # reused: publish serialises at once
             pt.header.stamp = stamp
@@ -445,7 +442,11 @@ class SafetyMonitor(LifecycleNode):
         age_s = max((time.monotonic() - self.last[k] for k in stale), default=0.0)
         torque = self.cmd_worst if self.cmd_worst is not None else self.torque
         self.cmd_worst = None
-        conds = self.logic.conditions(dbm_m=dbm, knee_q_rad=q, knee_qd_rad_s=qd,
+        # the balance is the reference posture's at the phase with the measured knees: after
+        # the gait has finished the body follows no reference (the driver holds the knees and
+        # ramps to zero), so it is published but not judged then; the knees' limits still are
+        conds = self.logic.conditions(dbm_m=None if self.gait_finished else dbm,
+                                      knee_q_rad=q, knee_qd_rad_s=qd,
                                       knee_torque_nm=torque, motor_current_a=self.current,
                                       stale=bool(stale), phase_confidence=self.phase_confidence)
         conds |= self._extra_conditions()
