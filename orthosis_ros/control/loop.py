@@ -388,8 +388,13 @@ class ControlLoop:
             self.knee_q, self.knee_qd = (q, qd) if finite else (None, None)
             if finite:
                 zmp, dbm = self.balance(tick.t_cycle_s, q, qd)
+            # the balance is the reference posture's at the tick with the measured knees: once
+            # the gait has finished the body no longer follows a reference (the guard holds
+            # the knees and ramps to zero), so it is recorded but not judged then (the knees'
+            # own limits are)
+            judged = math.isfinite(dbm) and self.finished_ticks == 0
             conds = self.safety.conditions(
-                dbm_m=None if math.isnan(dbm) else dbm, knee_q_rad=q, knee_qd_rad_s=qd,
+                dbm_m=dbm if judged else None, knee_q_rad=q, knee_qd_rad_s=qd,
                 knee_torque_nm=self.torque, motor_current_a=cur, stale=overrun)
             age = (skipped + 1) * period if overrun else math.nan
         else:

@@ -27,7 +27,9 @@ driver's latch from the graph, only from the driver's status. A fresh driver tak
 come; a latched driver keeps its latch. ``expect_driver`` false is for a monitor run without
 a driver (a test of the monitor alone, a bag replay): it then awaits the driver only while a
 driver status publisher is in the graph.
-``gait/finished``: the gait's inputs stop, by design: they are no longer judged stale. The
+``gait/finished``: the gait's inputs stop, by design: they are no longer judged stale, nor is
+the balance (published, but the reference posture no longer describes the body; the knees'
+limits are judged). The
 logic is :class:`orthosis_ros.control.safety.SafetyLogic`; evaluation on
 every
 joint state, and while the joint states are silent, on a timer.
@@ -82,6 +84,7 @@ from ..control.driver_guard import stale_limit_s
 from ..control.safety import (MeasuredBalance, SafetyLevel, SafetyLimits, SafetyLogic,
                               STUCK_REFERENCE_SPEED_RAD_S, StuckEncoder, measured_balance)
 from ..ros.params import ParamSpec, config_path, declare_all
+from ..ros.paths import RUN_GAIT_FILE
 from ..ros.graph import PolledInputs, add_connections_service
 from ..ros.node_help import exit_for_help
 from ..ros.spin import run_node
@@ -125,7 +128,7 @@ SPECS = {
                                read_only=True),
     "autostart": ParamSpec(False, "configure and activate at start-up", read_only=True),
     "body_file": ParamSpec("", "body YAML; empty: config/body.yaml"),
-    "gait_file": ParamSpec("", "gait YAML; empty: config/gait_reduced.yaml"),
+    "gait_file": ParamSpec("", "gait YAML; empty: config/" + RUN_GAIT_FILE),
     "mechanism_file": ParamSpec("", "four-bar YAML (its parts' mass); empty: "
                                 "config/mechanism_paper.yaml"),
     "device_file": ParamSpec("", "the orthosis's parts, in the measured ZMP and DBM; empty: "
@@ -195,7 +198,7 @@ class SafetyMonitor(LifecycleNode):
             load_body(p["body_file"] or config_path("body.yaml")),
             load_device_option(p["device_file"] or config_path("device.yaml")),
             fb.load_mechanism(p["mechanism_file"] or config_path("mechanism_paper.yaml")))
-        self.gait = load_gait(p["gait_file"] or config_path("gait_reduced.yaml"),
+        self.gait = load_gait(p["gait_file"] or config_path(RUN_GAIT_FILE),
                               cycle_time_s=p["cycle_time_s"])
         self.logic = SafetyLogic(self._limits(p))
         try:  # the reference gait on the tick grid: ~10 us per joint state instead of ~0.4 ms
@@ -445,7 +448,11 @@ class SafetyMonitor(LifecycleNode):
         age_s = max((time.monotonic() - self.last[k] for k in stale), default=0.0)
         torque = self.cmd_worst if self.cmd_worst is not None else self.torque
         self.cmd_worst = None
-        conds = self.logic.conditions(dbm_m=dbm, knee_q_rad=q, knee_qd_rad_s=qd,
+        # the balance is the reference posture's at the phase with the measured knees: after
+        # the gait has finished the body follows no reference (the driver holds the knees and
+        # ramps to zero), so it is published but not judged then; the knees' limits still are
+        conds = self.logic.conditions(dbm_m=None if self.gait_finished else dbm,
+                                      knee_q_rad=q, knee_qd_rad_s=qd,
                                       knee_torque_nm=torque, motor_current_a=self.current,
                                       stale=bool(stale), phase_confidence=self.phase_confidence)
         conds |= self._extra_conditions()
