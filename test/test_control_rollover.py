@@ -436,3 +436,67 @@ def test_a_working_encoder_following_the_upright_gait_is_no_stuck_encoder():
     moving = [(0.5 + 0.002 * k, 0.3) for k in range(8)]
     assert [st.update((0.4, 0.3), r) for r in moving[:6]] == [False] * 4 + [True, True]
     assert 4 * 0.002 > ENCODER_RESOLUTION_RAD
+
+
+@pytest.mark.parametrize("gait, body, dt", [(UPRIGHT, DRESSED, 0.02),
+                                            (CASES["every_phase"][0], BODY, 0.004)],
+                         ids=["upright_with_device", "every_phase"])
+def test_wearer_folded_rows_are_the_cores_over_a_cycle_with_a_cadence_step(gait, body, dt):
+    """The simulated wearer's fast rollover step (the rows folded per load case,
+    core.sample_knee_dynamics) against the old formula, its core path (the interpolated
+    time-scaled row through knee_rows_rolling: three to five core evaluations), over a whole
+    cycle with the cadence stepping to 1.25 times a quarter cycle in: at every step the rows
+    A, c and the solved knees from the same state (measured knees moved off the reference) to
+    1e-9, and two wearers stepped side by side under the same device torques to 1e-9. In single
+    support and rear-loaded double support the rows at the reference accelerations are also
+    Pinocchio's knee torques (front-rooted rows: the front toe keeps its reference motion,
+    which the rear-rooted RNEA does not model)."""
+    from orthosis_ros.sim.wearer import SensorConfig, Wearer, parse_cadence_schedule
+
+    T = gait.cycle_time_s
+    sched = parse_cadence_schedule(f"step:1.0,1.25@{0.25 * T:.6f}s")
+
+    def wearer(folded):
+        return Wearer(body, gait, sched, sensors=SensorConfig.ideal(), folded_rows=folded,
+                      plant_kwargs={"patient_share": 0.3})
+    new, old = wearer(True), wearer(False)
+    assert new._roll_rows is not None and old._roll_rows is None
+    new.start_plant()
+    old.start_plant()
+    rng = np.random.default_rng(5)
+    seen, n_pin, n_step = set(), 0, 0
+    while float(new.phase(new.t_s)) < 1.0:
+        phi, r, a = new.truth(new.t_s)
+        q, qd, qdd, *sample = new._rolling_sample(phi % 1.0, r, a)
+        kq = q[KNEE_INDEX] + rng.normal(0.0, 0.03, 2)
+        kqd = qd[KNEE_INDEX] + rng.normal(0.0, 0.2, 2)
+        A, c, solved = new._roll_rows.knee_rows_at(q, qd, qdd, *sample, kq, kqd)
+        row = old._rolling_row(phi % 1.0, r, a)
+        qs, qds = row.q[0].copy(), row.qd[0].copy()
+        qs[KNEE_INDEX], qds[KNEE_INDEX] = kq, kqd
+        A0, c0, solved0 = knee_rows_rolling(body, row, qs, qds)
+        assert tuple(solved0) == solved
+        assert_allclose(A, A0, rtol=1e-9, atol=1e-9)
+        assert_allclose(c, c0, rtol=1e-9, atol=1e-9)
+        double, share = bool(row.double_support[0]), row.rear_share
+        kind = "single" if not double else ("front" if share[0] < 0.5 else "rear")
+        seen.add(kind)
+        n_step += 1
+        if kind != "front" and n_step % 5 == 0:
+            n_pin += 1
+            tau = A @ row.qdd[0, KNEE_INDEX] + c
+            ref = pin_knees(body, row, 0, qs, qds)
+            scale = max(1.0, float(np.abs(ref).max()))
+            sel = np.array(solved)
+            assert_allclose(tau[sel], ref[sel], rtol=0, atol=1e-9 * scale)
+        dev = rng.normal(0.0, 10.0, 2)
+        acc = new.step(dt, dev)
+        acc0 = old.step(dt, dev)
+        assert new.t_s == old.t_s
+        assert_allclose(acc, acc0, rtol=1e-9, atol=1e-9)
+        assert_allclose(new.plant.q, old.plant.q, rtol=0, atol=1e-9)
+        assert_allclose(new.plant.qd, old.plant.qd, rtol=0, atol=1e-9)
+        assert_allclose(new.plant.applied_torque_nm, old.plant.applied_torque_nm, rtol=1e-9,
+                        atol=1e-9)
+    assert seen == {"single", "rear", "front"}
+    assert n_pin >= 30

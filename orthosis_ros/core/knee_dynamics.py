@@ -91,6 +91,12 @@ class MeasuredKneeDynamics:
         # rollover contact also the root toe's motion (base), its tip (root) and the patches
         if table.stance_right is None or table.double_support is None:
             raise ValueError("table needs stance_right and double_support")
+        self._build_cases(body)
+        self._build_rows(body, table, root_at_load)
+
+    def _build_cases(self, body: BodyModel) -> None:
+        """The constant matrices of every load case (the class notes), folded
+        (:meth:`_fold_cases`)."""
         m, inertia = segment_inertia(body)
         g = body.gravity_m_s2
         nseg = len(SEGMENTS)
@@ -141,6 +147,11 @@ class MeasuredKneeDynamics:
             # the same load case with the kinematics rooted at the front foot (root_at_load)
             self._cases[(stance_right, "front")] = case(
                 [(tree, None), (front_tree, None)], _world_map(front_tree), front_tree)
+        self._fold_cases()
+
+    def _build_rows(self, body: BodyModel, table, root_at_load: bool) -> None:
+        """Each row's state and constants (the class notes), folded per tick
+        (:meth:`_fold_rows`)."""
         rows = []
         self._qdd_knee = [tuple(float(x) for x in r) for r in table.qdd[:, KNEE_INDEX]]
         share = getattr(table, "rear_share", None)
@@ -410,7 +421,44 @@ class MeasuredKneeDynamics:
         thirty.
         """
         nseg = len(SEGMENTS)
-        half = np.pi / 2
+        folded = self._folded
+        # per tick, vectorised over the ticks of each load case (a loop of small numpy calls
+        # per tick took seconds at 2 kHz)
+        n = len(self._rows)
+        theta0 = np.array([r[0] for r in self._rows]).reshape(n, nseg)
+        omega0 = np.array([r[1] for r in self._rows]).reshape(n, nseg)
+        alpha = np.array([r[2] for r in self._rows]).reshape(n, nseg)
+        qdd = np.array(self._qdd_knee).reshape(n, 2)
+        base = np.hstack([np.tile(theta0, 4) + _ANGLE_OFFSET, omega0, omega0])
+        alpha2 = np.hstack([alpha, alpha])
+        keys = self._kinds
+        gvec = np.column_stack((np.ones(n), self._base_lin))
+        e0, e12 = np.empty((n, 2)), np.empty((n, 2, 2))
+        alpha2c = np.empty_like(alpha2)
+        for key in set(keys):
+            idx = np.array([k for k in range(n) if keys[k] == key])
+            _, d2, _, M, D = folded[key]
+            w = (np.column_stack([share[idx], 1.0 - share[idx]]) if _shared(key[1])
+                 else np.ones((idx.size, 1)))
+            # E = sum_c w_c M_c [alpha | D]: column 0 per tick, columns 1-2 per tick's shares
+            e0[idx] = sum(w[:, c:c + 1] * (alpha[idx] @ Mc.T) for c, Mc in enumerate(M))
+            e12[idx] = sum(w[:, c, None, None] * (Mc @ D) for c, Mc in enumerate(M))
+            # c = tau at zero knee accelerations: the row's alpha less the knees' part (and
+            # the inertia term's), so no A q''_K,ref is taken off per tick
+            alpha2c[idx] = alpha2[idx] - qdd[idx] @ d2.T
+        e0c = e0 - np.einsum("nij,nj->ni", e12, qdd)
+        fast = []
+        for k in range(n):
+            big, d2, T, _, _ = folded[keys[k]]
+            weights = (np.array([share[k], 1.0 - share[k]]) if _shared(keys[k][1]) else None)
+            fast.append((base[k], big, alpha2c[k], d2, T, weights, e0c[k], e12[k], alpha2[k],
+                         e0[k], gvec[k]))
+        self._fast = fast
+
+    def _fold_cases(self) -> None:
+        """Per load case, the matrices of :meth:`_fold_rows` that do not depend on the tick
+        (``self._folded``)."""
+        nseg = len(SEGMENTS)
 
         def fold(L, consts, S, nc):
             # consts (2 nc nseg, r): the constant columns of [U; V]
@@ -426,10 +474,6 @@ class MeasuredKneeDynamics:
                 T[nseg:, :, 2 * nseg:] -= sc[:, :, None] * consts[u][:, None, :]
             return T.reshape(2 * nseg, -1)
 
-        def shared(kind) -> bool:
-            # the two trees' select rows weighted per tick by the shares
-            return kind in ("smooth", "front")
-
         folded = {}
         for key, (L, c0, wI, S, D, tree, lift) in self._cases.items():
             nc = len(wI)
@@ -438,7 +482,7 @@ class MeasuredKneeDynamics:
             big = np.zeros((6 * nseg, 4))
             big[:4 * nseg, :2] = np.vstack([D] * 4)
             big[4 * nseg:, 2:] = np.vstack([D] * 2)
-            if shared(key[1]):
+            if _shared(key[1]):
                 # per chain, unscaled: the tick's shares weight the two folds
                 T = np.hstack([fold(L[c * 2 * nseg:(c + 1) * 2 * nseg],
                                     consts[c * 2 * nseg:(c + 1) * 2 * nseg],
@@ -447,41 +491,20 @@ class MeasuredKneeDynamics:
                 T = fold(L, consts, S, nc)
             # the inertia term's map select^T diag(w I), per chain (shared: the shares weight)
             M = [S[c * nseg:(c + 1) * nseg].T * wI[c] for c in range(nc)]
-            folded[key] = (big, np.vstack([D, D]), T, M if shared(key[1]) else [sum(M)], D)
-        offset = np.concatenate([np.full(nseg, half), np.zeros(nseg), np.full(nseg, np.pi),
-                                 np.full(nseg, half)])
-        # per tick, vectorised over the ticks of each load case (a loop of small numpy calls
-        # per tick took seconds at 2 kHz)
-        n = len(self._rows)
-        theta0 = np.array([r[0] for r in self._rows]).reshape(n, nseg)
-        omega0 = np.array([r[1] for r in self._rows]).reshape(n, nseg)
-        alpha = np.array([r[2] for r in self._rows]).reshape(n, nseg)
-        qdd = np.array(self._qdd_knee).reshape(n, 2)
-        base = np.hstack([np.tile(theta0, 4) + offset, omega0, omega0])
-        alpha2 = np.hstack([alpha, alpha])
-        keys = self._kinds
-        gvec = np.column_stack((np.ones(n), self._base_lin))
-        e0, e12 = np.empty((n, 2)), np.empty((n, 2, 2))
-        alpha2c = np.empty_like(alpha2)
-        for key in set(keys):
-            idx = np.array([k for k in range(n) if keys[k] == key])
-            _, d2, _, M, D = folded[key]
-            w = (np.column_stack([share[idx], 1.0 - share[idx]]) if shared(key[1])
-                 else np.ones((idx.size, 1)))
-            # E = sum_c w_c M_c [alpha | D]: column 0 per tick, columns 1-2 per tick's shares
-            e0[idx] = sum(w[:, c:c + 1] * (alpha[idx] @ Mc.T) for c, Mc in enumerate(M))
-            e12[idx] = sum(w[:, c, None, None] * (Mc @ D) for c, Mc in enumerate(M))
-            # c = tau at zero knee accelerations: the row's alpha less the knees' part (and
-            # the inertia term's), so no A q''_K,ref is taken off per tick
-            alpha2c[idx] = alpha2[idx] - qdd[idx] @ d2.T
-        e0c = e0 - np.einsum("nij,nj->ni", e12, qdd)
-        fast = []
-        for k in range(n):
-            big, d2, T, _, _ = folded[keys[k]]
-            weights = (np.array([share[k], 1.0 - share[k]]) if shared(keys[k][1]) else None)
-            fast.append((base[k], big, alpha2c[k], d2, T, weights, e0c[k], e12[k], alpha2[k],
-                         e0[k], gvec[k]))
-        self._fast = fast
+            folded[key] = (big, np.vstack([D, D]), T, M if _shared(key[1]) else [sum(M)], D)
+        self._folded = folded
+
+
+def _shared(kind) -> bool:
+    """The two trees' select rows weighted per tick by the shares (smooth sharing, and the
+    front-rooted rows of ``root_at_load``)."""
+    return kind in ("smooth", "front")
+
+
+#: added to the four tiled copies of the segment angles: their sines are then
+#: ``[cos; sin; -sin; cos]`` (see :meth:`MeasuredKneeDynamics.knee_rows`)
+_ANGLE_OFFSET = np.concatenate([np.full(len(SEGMENTS), np.pi / 2), np.zeros(len(SEGMENTS)),
+                                np.full(len(SEGMENTS), np.pi), np.full(len(SEGMENTS), np.pi / 2)])
 
 
 def _world_map(tree) -> NDArray:

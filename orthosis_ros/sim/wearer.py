@@ -50,6 +50,7 @@ from ..core.body import BodyModel
 from ..core.gait import BaseMotion, GaitSpec, evaluate_gait
 from ..core.kinematics import forward_kinematics
 from ..core.rollover import CONTACT_TOLERANCE_M
+from ..core.sample_knee_dynamics import SampleKneeDynamics
 from ..core.time_scaling import KNEE_INDEX, PhaseTable, TimeScaledReference, phase_table
 from .cadence import CadenceSchedule, parse_cadence_schedule
 from .plant import KneePlant, knee_rows, knee_rows_rolling
@@ -175,6 +176,26 @@ class _Strides:
             self.start_s.append(self.start_s[-1] + 1.0 / (1.0 + e))
 
 
+def _pack_rollover(g) -> tuple[NDArray, dict]:
+    """Every column of rollover gait samples ``g`` that a step interpolates, in one array:
+    ``q, qd, qdd`` (0:24), the root toe's angle, rate, acceleration (24, 25, 26), its tip's
+    velocity (27:29) and acceleration (29:31), the root tip (31:33), then the rear share and the
+    feet's patches when the gait has them (their slices in the dict)."""
+    b = g.base
+    parts = [g.q, g.qd, g.qdd, b.angle[:, None], b.rate[:, None], b.acc[:, None], b.vel,
+             b.acc_xy, g.root]
+    cols = {"share": None, "patches": None}
+    n = 33
+    if g.rear_share is not None:
+        parts.append(g.rear_share[:, None])
+        cols["share"] = n
+        n += 1
+    if g.foot_patches_x_m is not None:
+        parts.append(g.foot_patches_x_m.reshape(-1, 4))
+        cols["patches"] = slice(n, n + 4)
+    return np.ascontiguousarray(np.hstack(parts), dtype=float), cols
+
+
 class Wearer:
     """The wearer's gait phase, the joint states, the knee plant and the sensors.
 
@@ -191,13 +212,17 @@ class Wearer:
     exact_reference : the knees' reference state from the gait's splines at each step (as
         :meth:`KneePlant.step_core`; ~1 ms) instead of a fine phase grid interpolated
         linearly (:data:`_REF_N` points; angles within ~1e-7 rad).
+    folded_rows : rollover contact: the knees' rows of a step by the core's equations folded
+        per load case (:class:`orthosis_ros.core.sample_knee_dynamics.SampleKneeDynamics`,
+        ~0.1 ms) instead of three to five evaluations of the vectorised core
+        (:func:`.plant.knee_rows_rolling`, 0.5-1.5 ms); the same rows to rounding (tested).
     """
 
     def __init__(self, body: BodyModel, gait: GaitSpec, schedule: CadenceSchedule | None = None,
                  *, stride_cv: float = 0.0, rng: np.random.Generator | None = None,
                  sensors: SensorConfig | None = None, phase0: float = 0.0,
                  table: PhaseTable | None = None, plant_kwargs: dict | None = None,
-                 exact_reference: bool = False) -> None:
+                 exact_reference: bool = False, folded_rows: bool = True) -> None:
         if not (math.isfinite(stride_cv) and 0.0 <= stride_cv <= 0.2):
             raise ValueError(f"stride_cv must be in [0, 0.2], got {stride_cv!r}")
         self.body, self.gait = body, gait
@@ -210,7 +235,7 @@ class Wearer:
         self._unit_gait = gait.with_cycle_time(1.0)
         self.exact_reference = bool(exact_reference)
         self._rolling = gait.contact_model == "rollover"
-        self._switch_grid = self._roll_ref = None
+        self._switch_grid = self._roll_ref = self._roll_rows = None
         if self._rolling:
             # the feet's switches and the reference (root toe's motion included) on the phase
             # grid, interpolated linearly per step as the paper's gait is below
@@ -218,6 +243,10 @@ class Wearer:
             self._roll_ref = gait_samples(body, self._unit_gait, grid)
             self._roll_double = self._roll_ref.double_support.tolist()  # a property: once
             self._switch_grid = _switches(body, self._roll_ref)
+            if folded_rows:
+                self._roll_pack = _pack_rollover(self._roll_ref)
+                self._roll_stance = self._roll_ref.stance_right.tolist()
+                self._roll_rows = SampleKneeDynamics(body)
         if not self.exact_reference and not self._rolling:
             # the gait (not loop-closed, as KneePlant's reference) on a fine phase grid for
             # the per-step path: linear interpolation instead of ~1 ms of splines a step
@@ -343,6 +372,30 @@ class Wearer:
             support_x_m=lerp(G.support_x_m), double_fraction=lerp(G.double_fraction),
             foot_patches_x_m=lerp(G.foot_patches_x_m))
 
+    def _rolling_sample(self, phase: float, r: float, a: float) -> tuple:
+        """:meth:`_rolling_row` as plain arrays from the packed grid (one interpolation of
+        every column): ``q, qd, qdd`` (8,), the root toe's ``(angle, rate, acc, vel, acc_xy)``,
+        ``root`` (2,), ``stance_right``, ``double``, the rear ``share`` (None: equal split)
+        and the feet's ``patches`` (2, 2) or None; the same numbers."""
+        P, cols = self._roll_pack
+        x = phase * _REF_N
+        k = int(x)
+        w = x - k
+        k %= _REF_N
+        k1 = (k + 1) % _REF_N
+        ds, sr = self._roll_double, self._roll_stance
+        if sr[k1] != sr[k] or ds[k1] != ds[k]:
+            k1, w = k, 0.0  # no blending across a contact switch (the root changes)
+        v = (1 - w) * P[k] + w * P[k1]
+        dq = v[8:16]
+        rate, vel = v[25], v[27:29]
+        base = (v[24], rate * r, v[26] * r * r + rate * a, vel * r,
+                v[29:31] * r * r + vel * a)
+        share = None if cols["share"] is None else float(v[cols["share"]])
+        patches = None if cols["patches"] is None else v[cols["patches"]].reshape(2, 2)
+        return (v[0:8].copy(), dq * r, v[16:24] * r * r + dq * a, base, v[31:33], sr[k], ds[k],
+                share, patches)
+
     def knee_reference(self, t_s: float) -> tuple[float, ...]:
         """Time-scaled knee reference and required torque at ``t_s`` (see ``TimeScaledReference.at``)."""
         return self.reference.at(*self.truth(float(t_s)))
@@ -443,7 +496,10 @@ class Wearer:
         phi, r, a = self.truth(t)
         # as KneePlant: the reference state is the gait itself (what gait/reference carries),
         # the required torque the closed-loop core's
-        if self._rolling:
+        if self._roll_rows is not None:
+            # rollover: the root toe's motion time-scaled too, the rows folded (as the core's)
+            q, qd, qdd_ref, *sample = self._rolling_sample(phi % 1.0, r, a)
+        elif self._rolling:
             # rollover: the root toe's motion time-scaled too, rows from the core (plant.py)
             row = self._rolling_row(phi % 1.0, r, a)
             q, qd, qdd_ref = row.q[0].copy(), row.qd[0].copy(), row.qdd[0]
@@ -453,11 +509,16 @@ class Wearer:
             qdd_ref = d2q * r * r + dq * a
         q_ref, qd_ref = q[KNEE_INDEX].copy(), qd[KNEE_INDEX].copy()
         tau_req = np.array(self.reference.at(phi, r, a)[6:])
-        q[KNEE_INDEX], qd[KNEE_INDEX] = p.q, p.qd
-        if self._rolling:
-            A, c, solved = knee_rows_rolling(self.body, row, q, qd)
+        if self._roll_rows is not None:  # the reference row and the measured knees
+            A, c, solved = self._roll_rows.knee_rows_at(q, qd, qdd_ref, *sample, p.q, p.qd)
+            solved = np.array(solved)
         else:
-            A, c, solved = knee_rows(self.body, p.chains, q, qd, qdd_ref, stance_right, double)
+            q[KNEE_INDEX], qd[KNEE_INDEX] = p.q, p.qd
+            if self._rolling:
+                A, c, solved = knee_rows_rolling(self.body, row, q, qd)
+            else:
+                A, c, solved = knee_rows(self.body, p.chains, q, qd, qdd_ref, stance_right,
+                                         double)
         device = np.asarray(device_torque_nm, dtype=float)
         n_sub = max(1, int(math.ceil(dt_s / p.max_substep_s - 1e-9)))
         h = dt_s / n_sub
