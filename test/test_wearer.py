@@ -235,3 +235,82 @@ def test_wearer_through_the_drive_equals_the_wearer_stepped_by_hand():
     assert plant.wearer.t_s == ref.t_s
     assert np.all(np.abs(cmd[0] * table.dknee_dpinion[:, 0]) > 1.5)  # the cap acts on the right
     assert np.all(np.abs(cmd[1] * table.dknee_dpinion[:, 1]) < 1.5)  # and not on the left
+
+
+def test_stamp_clock_never_runs_back_and_a_late_tick_reads_at_its_own_stamp():
+    """The wearer's clock from tick stamps (sim.wearer.StampClock), by hand: gaps advance the
+    wearer (a gap over the cap counts as the cap); a late stamp (the driver's own timer stepped
+    the wearer to the clock's time while this tick waited) advances nothing, keeps the clock at
+    the latest stamp (before, it set the clock back and the next step counted the overlap
+    twice) and is read at its own time behind the wearer's present."""
+    from orthosis_ros.sim.wearer import StampClock
+
+    c = StampClock(0.1)
+    s = 1_000_000_000
+    assert c.advance(s) == 0.0
+    assert c.advance(s + 10_000_000) == pytest.approx(0.01, abs=1e-15)
+    assert c.advance(s + 500_000_000) == pytest.approx(0.1, abs=1e-15)  # capped
+    assert c.read_time(3.0) == 3.0
+    assert c.advance(s + 487_000_000) == 0.0  # late by 13 ms
+    assert c.last_ns == s + 500_000_000
+    assert c.read_time(3.0) == pytest.approx(3.0 - 0.013, abs=1e-12)
+    assert c.advance(s + 500_000_000) == 0.0  # a repeat: behind by nothing
+    assert c.read_time(3.0) == 3.0
+    assert c.advance(s + 510_000_000) == pytest.approx(0.01, abs=1e-15)  # not 0.023
+    assert c.read_time(3.0) == 3.0
+    assert c.read_time(0.001) == 0.001 and StampClock().read_time(0.0) == 0.0
+
+
+def test_a_late_tick_through_the_drive_is_no_repeated_reading():
+    """A late tick through control.drive.Drive over sim.wearer.WearerPlant (as the sim driver's
+    timer step followed by a reference that waited behind it): its reading is the wearer's
+    knees at the tick's own stamp, from a second wearer stepped by hand at the rising stamps
+    only, not a copy of the reading before it (with ideal sensors the moving knee reads
+    differently at every time); the wearer's time is the latest stamp's, counted once."""
+    from functools import partial
+
+    from orthosis_ros.control.drive import Drive, guard_config
+    from orthosis_ros.control.driver_guard import DriverGuard
+    from orthosis_ros.core import fourbar as fb
+    from orthosis_ros.core.reference import reference_table
+    from orthosis_ros.sim.plant import MotorConfig, winding_step
+    from orthosis_ros.sim.sensors import SensorFaults
+    from orthosis_ros.sim.wearer import WearerPlant
+
+    rate = 100.0
+    p = {"rate_hz": rate, "torque_constant_nm_per_a": 0.5, "current_limit_a": 40.0,
+         "torque_limit_nm": 20.0, "fault_torque_saturation_nm": 0.0,
+         "fault_encoder_stuck": False, "fault_encoder_noise_rad": 0.0,
+         "fault_encoder_nan": False, "fault_latency_s": 0.0, "fault_drop_rate": 0.0,
+         "knee_torque_limit_nm": 300.0, "stale_periods": 15, "hold_kp_nm_per_rad": 400.0,
+         "hold_kd_nm_s_per_rad": 20.0, "hold_ramp_s": 0.5, "reset_holdoff_s": 0.0}
+    table = reference_table(BODY, GAIT, fb.load_mechanism("config/mechanism_paper.yaml"), rate)
+
+    def wearer():
+        return Wearer(BODY, GAIT, None, sensors=SensorConfig.ideal(), table=TABLE)
+    plant = WearerPlant(wearer())
+    ref = wearer()
+    ref.start_plant()
+    drive = Drive(p, table, DriverGuard(guard_config(p)), plant, SensorFaults(p, 0),
+                  partial(winding_step, MotorConfig()), np.full(2, 25.0))
+    s0 = 1_000_000_000
+    # ticks every 10 ms; at 55 ms the driver's timer stepped on the clock's time, then the
+    # reference of 50 ms came (late), then 60 ms
+    stamps = [s0 + k * 10_000_000 for k in range(6)] + [s0 + 55_000_000, s0 + 50_000_000,
+                                                        s0 + 60_000_000]
+    readings, t_ref = [], []
+    last = None
+    for s_ns in stamps:
+        t_cycle = plant.at_stamp(s_ns)
+        (m,) = drive.step(t_cycle, 0.01, s_ns)  # no heartbeat: standby, no device torque
+        if last is None or s_ns > last:
+            if last is not None:
+                ref.step(min((s_ns - last) * 1e-9, 0.1), np.zeros(2))
+            last = s_ns
+        t_tick = ref.t_s - (last - s_ns) * 1e-9  # the tick's own time on the wearer's clock
+        readings.append(m.q_rad)
+        t_ref.append(t_tick)
+        assert_allclose(m.q_rad, ref.sense_knees(t_tick), rtol=0, atol=1e-12)
+    assert t_ref[7] == pytest.approx(0.05, abs=1e-12)
+    assert np.abs(readings[7] - readings[6]).max() > 1e-6  # the knee moved in those 5 ms
+    assert plant.wearer.t_s == pytest.approx(0.06, abs=1e-12) and ref.t_s == plant.wearer.t_s

@@ -39,7 +39,9 @@ class DriverReports:
         p = self.p
         q, qd = self.plant.q.copy(), self.plant.qd.copy()
         if self.wearer is not None:  # the wearer's encoders: noise, quantisation, delay
-            q = np.asarray(self.wearer.sense_knees(self.wearer.t_s), dtype=float)
+            # at the tick's time (a late tick's stamp is behind the wearer: sim.wearer.StampClock)
+            t = self.wearer_clock.read_time(self.wearer.t_s)
+            q = np.asarray(self.wearer.sense_knees(t), dtype=float)
         if p["fault_encoder_stuck"]:
             if self.stuck_q is None:
                 self.stuck_q = (q, qd)

@@ -89,7 +89,7 @@ from ..ros import topics
 from ..ros.takeup import DesignTakeUp, build_pinion_columns, knee_inputs
 from ..ros.topics import DESIGN_TOPIC, design_qos, latched_qos
 from ..sim.plant import KneePlant, MotorConfig
-from ..sim.wearer import SensorConfig, Wearer, parse_cadence_schedule
+from ..sim.wearer import SensorConfig, StampClock, Wearer, parse_cadence_schedule
 from ..ros.params import ParamSpec, config_path, declare_all
 from ..ros.graph import add_connections_service
 from ..ros.node_help import exit_for_help
@@ -253,7 +253,7 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
                 self.get_logger().error(f"wearer: {exc}")
                 return TransitionCallbackReturn.FAILURE
             self.plant = self.wearer.start_plant()
-            self.wearer_last_ns = None
+            self.wearer_clock = StampClock(0.1)
             self.contact_writer = Float64ArrayWriter(CONTACT_LABELS, "foot_contact")
             self.truth_writer = Float64ArrayWriter(TRUTH_LABELS, "wearer_truth")
             self.msg_imu = Imu()
@@ -559,15 +559,15 @@ class SimDriver(DriverDesignTakeUp, DriverReports, LifecycleNode):
     def _step_wearer(self, stamp, dt: float, device) -> float:
         """Advance the wearer to ``stamp`` (the clock: the wearer's time is the time since the
         first reference's stamp; a gap over 0.1 s counts as 0.1 s) and publish their sensors
-        at it. Returns the time the wearer advanced (s)."""
+        at it; a tick stamped before the wearer's present (late behind a step of the driver's
+        own timer) is read at its stamp's time (:class:`orthosis_ros.sim.wearer.StampClock`).
+        Returns the time the wearer advanced (s)."""
         w = self.wearer
         s_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-        dt_step = 0.0
-        if self.wearer_last_ns is not None and s_ns > self.wearer_last_ns:
-            dt_step = min((s_ns - self.wearer_last_ns) * 1e-9, 0.1)
+        dt_step = self.wearer_clock.advance(s_ns)
+        if dt_step > 0:
             w.step(dt_step, device)
-        self.wearer_last_ns = s_ns
-        t = w.t_s
+        t = self.wearer_clock.read_time(w.t_s)
         ang, rate = w.sense_thigh(t)
         contacts = w.sense_contacts(t)[0]
         stamp_s = s_ns * 1e-9

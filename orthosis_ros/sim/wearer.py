@@ -54,6 +54,7 @@ from ..core.sample_knee_dynamics import SampleKneeDynamics
 from ..core.time_scaling import KNEE_INDEX, PhaseTable, TimeScaledReference, phase_table
 from .cadence import CadenceSchedule, parse_cadence_schedule
 from .plant import KneePlant, knee_rows, knee_rows_rolling
+from .wearer_plant import StampClock, WearerPlant
 
 __all__ = [
     "CadenceSchedule",
@@ -62,6 +63,7 @@ __all__ = [
     "WearerSensors",
     "Wearer",
     "WearerPlant",
+    "StampClock",
     "contact_switches",
     "heel_strike_phases",
     "quantise",
@@ -397,7 +399,8 @@ class Wearer:
                 share, patches)
 
     def knee_reference(self, t_s: float) -> tuple[float, ...]:
-        """Time-scaled knee reference and required torque at ``t_s`` (see ``TimeScaledReference.at``)."""
+        """Time-scaled knee reference and required torque at ``t_s`` (see
+        ``TimeScaledReference.at``)."""
         return self.reference.at(*self.truth(float(t_s)))
 
     # --- sensors ---------------------------------------------------------------------------
@@ -545,61 +548,3 @@ class Wearer:
         self.t_s = t + dt_s
         self._record(self.t_s)
         return acc
-
-
-class WearerPlant:
-    """The wearer as the plant of a driver step (``orthosis_ros.control.drive.Drive``).
-
-    The drive steps its plant by one tick period and reads ``q``, ``qd`` and
-    ``applied_torque_nm``; the wearer instead walks by the clock. :meth:`at_stamp` notes each
-    reference's stamp before the step, so the next :meth:`step` advances the wearer by the time
-    since the previous stamp (at most ``max_step_s``; none at the first stamp or a stamp not
-    later than the last), and returns the wearer's phase as the in-cycle time (s) at which the
-    drive takes the four-bar ratio. ``q`` is what the wearer's knee encoders read (noise,
-    quantisation, delay), ``qd`` and ``applied_torque_nm`` the wearer's knee plant's.
-
-    Parameters
-    ----------
-    wearer : Wearer
-        The wearer (its knee plant is started here).
-    max_step_s : float
-        Longest step (s): a larger gap between stamps counts as this.
-    """
-
-    def __init__(self, wearer: Wearer, max_step_s: float = 0.1) -> None:
-        self.wearer = wearer
-        self.knees = wearer.start_plant()
-        self.max_step_s = float(max_step_s)
-        self.last_stamp_ns: int | None = None
-        self._dt_s = 0.0
-        self.last_dt_s = 0.0  # the time the last step advanced the wearer (s)
-
-    def at_stamp(self, stamp_ns: int) -> float:
-        """Note the stamp (ns) of the tick to step; the wearer's in-cycle time (s) now."""
-        last = self.last_stamp_ns
-        self._dt_s = min((stamp_ns - last) * 1e-9, self.max_step_s) \
-            if last is not None and stamp_ns > last else 0.0
-        self.last_stamp_ns = stamp_ns
-        w = self.wearer
-        return float(w.phase(w.t_s)) % 1.0 * w.gait.cycle_time_s
-
-    def step(self, t_cycle_s: float, dt_s: float, device_torque_nm) -> None:
-        """Advance the wearer by the time noted by :meth:`at_stamp` (``t_cycle_s`` and the
-        drive's period ``dt_s`` are not used: the wearer keeps their own time)."""
-        dt, self._dt_s = self._dt_s, 0.0
-        self.last_dt_s = dt
-        if dt > 0:
-            self.wearer.step(dt, device_torque_nm)
-
-    @property
-    def q(self) -> NDArray[np.float64]:
-        """The knee encoders' reading (2,) rad at the wearer's time."""
-        return self.wearer.sense_knees(self.wearer.t_s)
-
-    @property
-    def qd(self) -> NDArray[np.float64]:
-        return self.knees.qd
-
-    @property
-    def applied_torque_nm(self) -> NDArray[np.float64]:
-        return self.knees.applied_torque_nm
