@@ -422,6 +422,7 @@ def test_a_working_encoder_following_the_upright_gait_is_no_stuck_encoder():
     DE_ENERGISE:encoder_stuck in the default run on this gait. A reading frozen while the
     reference moves by more than the encoder resolves still trips."""
     from orthosis_ros.control.safety import ENCODER_RESOLUTION_RAD, StuckEncoder
+    from orthosis_ros.nodes.safety_monitor import SafetyMonitor
 
     tb = reference_table(BODY, UPRIGHT, MECH, 100.0)
     ref = np.vstack([tb.q[:, KNEE_INDEX]] * 2)
@@ -429,9 +430,12 @@ def test_a_working_encoder_following_the_upright_gait_is_no_stuck_encoder():
     st = StuckEncoder(steps=5)
     hits = [st.update(np.round(r / lsb) * lsb, r) for r in ref]
     assert not any(hits)
-    # the same with the old criterion (a reference step over 1e-5 rad, no total change): trips
-    old = StuckEncoder(steps=5, min_change_rad=0.0)
-    assert any(old.update(np.round(r / lsb) * lsb, r) for r in ref)
+    # the old criterion (a reference step over 1e-5 rad, no total change) tripped on the
+    # first upright design; the redesign (41.8 mm DBM) holds no reading that long, so that
+    # case is no longer this gait's (the node's check, at the driver's reference speed:
+    # test_faults.test_stuck_encoder_of_the_monitor_at_the_drivers_reference_speed)
+    assert not any(SafetyMonitor._stuck_encoder({"rate_hz": 100.0}).update(
+        np.round(r / lsb) * lsb, r) for r in ref)
     st = StuckEncoder(steps=5)  # frozen while the reference moves by 2 mrad a tick
     moving = [(0.5 + 0.002 * k, 0.3) for k in range(8)]
     assert [st.update((0.4, 0.3), r) for r in moving[:6]] == [False] * 4 + [True, True]
