@@ -1,0 +1,73 @@
+"""How much the driver's motion-against-torque model (control.drive.knee_model) itself reads
+for a wearer exactly on the reference gait but off the tick's phase, per gait.
+
+For each tick ``k`` of the 100 Hz table and each shift ``s``, the residual's model at ``k``
+(the knees' rows ``A(k)``, ``c(k; q, q')`` with the other joints on the reference) with the knee
+state of tick ``k - s`` and the torque tick ``k`` requires:
+``|A(k) q''(k-s) + c(k; q(k-s), q'(k-s)) - tau(k)|``, for the judged knees only. At ``s = 0`` it
+is the table's own consistency (1e-12 N m on a rollover gait). The motion-against-torque check
+trips over 80 N m for 3 steps (config/controller.yaml); this is what a phase error alone
+contributes, with no fault and no wearer torque. An analysis, not a timing.
+Run: ``.venv/bin/python benchmarks/residual_phase_sensitivity.py [--gaits A.yaml B.yaml]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from orthosis_ros.control.drive import knee_model
+from orthosis_ros.core.body import load_body
+from orthosis_ros.core.device import load_device_option
+from orthosis_ros.core.fourbar import load_mechanism
+from orthosis_ros.core.gait import load_gait
+from orthosis_ros.core.reference import KNEE_INDEX, reference_table
+from orthosis_ros.nodes.sim_driver import dressed_body
+from orthosis_ros.sim.plant import KneePlant
+
+CONFIG = Path(__file__).resolve().parents[1] / "config"
+
+
+def sensitivity(gait_file: Path, rate_hz: float, shifts_s) -> tuple[float, dict]:
+    """(consistency at s = 0, {shift s: (max, p99) N m}) for one gait, the dressed body."""
+    mech = load_mechanism(CONFIG / "mechanism_paper.yaml")
+    body = dressed_body(load_body(CONFIG / "body.yaml"),
+                        load_device_option(CONFIG / "device.yaml"), mech)
+    gait = load_gait(gait_file)
+    tb = reference_table(body, gait, mech, rate_hz)
+    rows = knee_model(body, gait, tb, KneePlant(body, gait, tb).knee_dynamics)
+    n, K = tb.t_s.size, KNEE_INDEX
+    q, qd, qdd = tb.q[:, K], tb.qd[:, K], tb.qdd[:, K]
+
+    def err(k, kt):
+        A, c, judged, req = rows(k, q[kt], qd[kt])
+        e = np.abs(np.asarray(A) @ qdd[kt] + np.asarray(c) - np.asarray(req))
+        return np.where(judged, e, np.nan)
+
+    zero = np.nanmax([err(k, k) for k in range(n)])
+    out = {}
+    for s in shifts_s:
+        m = int(round(s * rate_hz))
+        e = np.array([err(k, (k - m) % n) for k in range(n)])
+        out[s] = (float(np.nanmax(e)), float(np.nanpercentile(e, 99)))
+    return float(zero), out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--gaits", nargs="+", type=Path,
+                    default=[CONFIG / "gait_reduced.yaml", CONFIG / "gait_upright.yaml"])
+    ap.add_argument("--rate-hz", type=float, default=100.0)
+    args = ap.parse_args()
+    shifts = (-0.04, -0.02, -0.01, 0.01, 0.02, 0.04)
+    for g in args.gaits:
+        zero, out = sensitivity(g, args.rate_hz, shifts)
+        print(f"{g.name}: on the phase {zero:.1e} N m")
+        for s, (mx, p99) in out.items():
+            print(f"  wearer {1000 * s:+4.0f} ms off the tick: max {mx:6.1f} N m, p99 {p99:6.1f} N m")
+
+
+if __name__ == "__main__":
+    main()
