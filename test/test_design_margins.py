@@ -18,6 +18,7 @@ import yaml
 from numpy.testing import assert_allclose
 
 from orthosis_ros.core import fourbar as fb
+from orthosis_ros.ros.paths import RUN_GAIT_FILE
 from orthosis_ros.core import gait_extremes as ge
 from orthosis_ros.core import optimizer as op
 from orthosis_ros.core.body import load_body
@@ -157,8 +158,10 @@ def test_written_design_round_trips_through_analyze_at_1ms(tmp_path: Path) -> No
     an = tmp_path / "an"
     proc = subprocess.run(
         # --no-device: the optimiser's model has no orthosis mass (analyze folds it in by default)
+        # on the gait the design was optimised for (optimize's default is the run's gait,
+        # analyze's the upright one)
         [sys.executable, "-m", "orthosis_ros.commands.cli", "analyze", "--dt", "0.001",
-         "--no-figures", "--no-device",
+         "--no-figures", "--no-device", "--gait", str(REPO / "config" / RUN_GAIT_FILE),
          "--mechanism", str(out / "mechanism_optimized.yaml"), "--out", str(an)],
         cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr

@@ -46,6 +46,9 @@ BRINGUP_ONLY = {
     # SCHED_FIFO for the node processes is set by bringup's process (ros/realtime.py) through
     # $ORTHOSIS_RT_PRIORITY; under launch the same variable is the user's to set (README)
     'rt_priority': "bringup's SCHED_FIFO for its processes ($ORTHOSIS_RT_PRIORITY under launch)",
+    # a launch argument's value always overrides: a gait:= argument would override the params
+    # file's own gait_file with its default, so under launch the gait is the params file's
+    'gait': "the params file's gait_file on each node (params_file:=) under launch",
     'unknown_start': "a check of the estimators' start-up without the known start (the "
                      "launch file's gait_phase.known_start follows estimator)",
 }

@@ -57,9 +57,10 @@ STUDY_STAGES = study.STUDY_STAGES
 
 
 def _config_paths(args: Optional[argparse.Namespace] = None) -> dict[str, Path]:
-    from ..ros.paths import DEFAULT_GAIT_FILE, config_path
+    from ..ros.paths import RUN_GAIT_FILE, config_path
 
-    paths = {"body": config_path("body.yaml"), "gait": config_path(DEFAULT_GAIT_FILE),
+    # the gait the run wears: a design is published to a running controller on it
+    paths = {"body": config_path("body.yaml"), "gait": config_path(RUN_GAIT_FILE),
              "optimizer": config_path("optimizer.yaml")}
     for key in paths:
         value = getattr(args, key, None) if args is not None else None
@@ -85,9 +86,9 @@ def _gait_set(args: argparse.Namespace) -> Optional[list[tuple[Path, Optional[fl
     if not files and not times:
         return None
     if not files:
-        from ..ros.paths import DEFAULT_GAIT_FILE, config_path
+        from ..ros.paths import RUN_GAIT_FILE, config_path
 
-        files = [config_path(DEFAULT_GAIT_FILE)]
+        files = [config_path(RUN_GAIT_FILE)]
     return [(Path(f), t) for f in files for t in (times or [None])]
 
 
@@ -370,8 +371,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``orthosis optimize``."""
     parser.add_argument("--body", type=Path, default=None, help="body YAML (config/body.yaml)")
     parser.add_argument("--gait", type=Path, action="append", default=None,
-                        help="gait YAML or CSV (config/gait_upright.yaml; the crouch gait: "
-                        "config/gait_reduced.yaml); repeat for a robust "
+                        help="gait YAML or CSV (default: the gait the nodes and bringup run, "
+                        "config/gait_reduced.yaml, so a --publish'ed design fits the running "
+                        "controller; the upright gait: config/gait_upright.yaml); repeat for a "
+                        "robust "
                         "design over several gaits (overrides the config's gaits:)")
     parser.add_argument("--cycle-times", type=float, nargs="+", default=None, metavar="S",
                         help="play each gait at these cycle times too (robust design over "

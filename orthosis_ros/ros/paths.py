@@ -13,8 +13,9 @@ __all__ = ["PACKAGE_NAME", "DEFAULT_GAIT_FILE", "CROUCH_GAIT_FILE", "RUN_GAIT_FI
            "config_dir", "config_path"]
 
 PACKAGE_NAME = "orthosis_ros"
-#: The default gait in ``config/``: upright, heel strike and rollover (issue 10 item 6). Every
-#: command and node loads it unless given a gait (``--gait``, the nodes' ``gait_file``).
+#: The default gait in ``config/`` for ``orthosis analyze``: upright, heel strike and rollover
+#: (issue 10 item 6). ``orthosis optimize``, the nodes and bringup use :data:`RUN_GAIT_FILE`
+#: (a design is sized for, and published to, the gait the controller runs).
 DEFAULT_GAIT_FILE = "gait_upright.yaml"
 #: The paper-contact crouch gait (the default until issue 10 item 6), by name only: the
 #: comparisons with the paper's flat-foot tables run on it.
