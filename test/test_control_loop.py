@@ -397,10 +397,19 @@ def env(monkeypatch, leased_domain):
     return dict(os.environ)
 
 
+#: the bringup runs' gait cycle (s) and its ticks at bringup's 100 Hz
+CYCLE_S = 8.0
+TICKS = int(CYCLE_S * 100)
+
+
 def _bringup_bag(env, bag, mode):
     pytest.importorskip("rclpy")
     proc = subprocess.run([sys.executable, "-m", "orthosis_ros.commands.cli", "bringup",
-                           "--mode", mode, "--cycles", "1", "--cycle-time-s", "1.0",
+                           # the paper's 8 s cycle: assist all through the gait (a 1 s cycle
+                           # stopped it after tick 0 on the DBM, so the commands compared
+                           # were zeros, and the node graph's monitor, a tick late under
+                           # load, let one more through than the loop)
+                           "--mode", mode, "--cycles", "1", "--cycle-time-s", str(CYCLE_S),
                            # both on the clock: the loop runs no estimator (bringup's default)
                            "--paper-clock", "--record", str(bag)],
                           env=env, capture_output=True, text=True, timeout=180)
@@ -458,7 +467,7 @@ def test_bringup_loop_equals_single_tick_by_tick_and_records_the_same_topics(env
         single_bag = tmp_path / f"single{attempt}"
         out_single = _bringup_bag(env, single_bag, "single")
         single, types_single = _read(single_bag)
-        if _clean_ticks(single) == 100:
+        if _clean_ticks(single) == TICKS:
             break
     clean = _clean_ticks(single)
     assert clean >= 10, f"the single mode's driver stepped on its own clock at tick {clean}"
@@ -467,7 +476,7 @@ def test_bringup_loop_equals_single_tick_by_tick_and_records_the_same_topics(env
     loop, types_loop = _read(tmp_path / "loop")
     assert types_loop == types_single == RECORD_TOPICS
     assert set(loop) == set(single)
-    ticks = 100
+    ticks = TICKS
     # after the gait the loop goes on (a state, not a fault: the guard holds and ramps, the
     # readings and the evaluation go on): joint_states, ZMP, DBM and driver/status stamped after
     # the gait's last tick; the tick-by-tick comparison below is of the gait's ticks
@@ -520,7 +529,7 @@ def test_bringup_loop_equals_single_tick_by_tick_and_records_the_same_topics(env
     body = dressed_body(load_body(REPO_ROOT / "config" / "body.yaml"),
                         load_device(REPO_ROOT / "config" / "device.yaml"),
                         fb.load_mechanism(REPO_ROOT / "config" / "mechanism_paper.yaml"))
-    gait = load_gait(REPO_ROOT / "config" / "gait_reduced.yaml", cycle_time_s=1.0)
+    gait = load_gait(REPO_ROOT / "config" / "gait_reduced.yaml", cycle_time_s=CYCLE_S)
     ns = lambda h: h.stamp.sec * 1_000_000_000 + h.stamp.nanosec  # noqa: E731
     tick = {ns(m.header): k for k, m in enumerate(loop["/gait/reference"])}
     zmp = {tick[ns(m.header)]: m.point.x for m in loop["/zmp"]}
@@ -540,8 +549,8 @@ def test_bringup_loop_equals_single_tick_by_tick_and_records_the_same_topics(env
     # status (bringup starts the gait after it); the loop's driver is known at once
     start_up = (("level", "2"), ("reasons", "awaiting_driver"), ("latched", "0"))
     # the single run's states are the loop's first ones; after the gait the loop goes on
-    # evaluating the held knees at the last tick (this test's 1 s cycle is violent: its hold
-    # at the last tick can trip DE_ENERGISE there, the safe side; the 8 s gait does not, see
+    # evaluating the held knees at the last tick (a violent 1 s cycle's hold there can trip
+    # DE_ENERGISE, the safe side; the 8 s gait's does not, see
     # test_after_the_gait_the_loop_holds_ramps_and_releases_without_a_fault)
     want = [x for x in changes(state(single)) if x != start_up]
     assert changes(state(loop))[:len(want)] == want

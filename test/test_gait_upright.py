@@ -162,8 +162,9 @@ def test_analyze_prints_the_peak_beside_the_papers(tmp_path, capsys):
 
 
 def test_it_is_the_default_and_the_crouch_gait_is_one_by_name(tmp_path, capsys):
-    """Without a gait, analyze and optimize load config/gait_upright.yaml. The nodes and
-    bringup (and a bag without its configs) run the crouch gait for now (RUN_GAIT_FILE: the
+    """Without a gait, analyze loads config/gait_upright.yaml. The nodes, bringup, optimize
+    (a design is published to the running controller: sized on its gait) and a bag without
+    its configs run the crouch gait for now (RUN_GAIT_FILE: the
     main job on the upright gait de-energises a knee by the torque residual after the cadence
     step, README); ``--gait`` gives one gait to every node of a bringup, the loop's too."""
     import argparse
@@ -178,7 +179,7 @@ def test_it_is_the_default_and_the_crouch_gait_is_one_by_name(tmp_path, capsys):
     assert "gait_upright.yaml" in head and "the paper: 118.5 N m" in head
     summary = yaml.safe_load((tmp_path / "a" / "summary.json").read_text())
     assert Path(summary["gait"]["file"]).name == "gait_upright.yaml"
-    assert Path(optimize._config_paths()["gait"]).name == "gait_upright.yaml"
+    assert Path(optimize._config_paths()["gait"]).name == RUN_GAIT_FILE
     params = bringup_config.default_params_file()
     ns = bringup.build_parser().parse_args([])
     assert Path(bringup_config.config_files(params, bringup_config.overrides(ns))["gait"]

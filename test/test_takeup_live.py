@@ -94,7 +94,10 @@ def _check(r: lt.Run, a: lt.Analysis, expected_ticks: int, refused: tuple[int, .
 RATES = [("multi", 100.0),
          pytest.param("multi", 500.0, marks=pytest.mark.flaky(reruns=2)),
          ("single", 100.0),
-         ("loop", 100.0), ("loop", 500.0),
+         ("loop", 100.0),
+         # a 30-40 ms stall of the machine trips stale_input with or without a design (the
+         # take-up's own counters: 0 of 33 ticks with take-up work over one period, CI)
+         pytest.param("loop", 500.0, marks=pytest.mark.flaky(reruns=2)),
          pytest.param("loop", 1000.0, marks=pytest.mark.flaky(reruns=2))]
 
 
