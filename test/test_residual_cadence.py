@@ -108,11 +108,14 @@ def _coefs(rows, table, k):
     return tuple(np.nan_to_num(alpha).tolist()), tuple(np.nan_to_num(beta1).tolist())
 
 
-def _walk(body, gait, rows, table, gamma_t: float, gamma: float, u, cycles: float = 1.5):
+def _walk(body, gait, rows, table, gamma_t: float, gamma: float, u, cycles: float = 1.5,
+          lag_ticks: float = 0.0, w=None, where=None):
     """The wearer at ``gamma_t`` times the nominal cadence, the device applying the required
     torque at their true phase and cadence, judged by a TorqueResidual on the driver's ticks
-    (their phase rounded to the grid) at the estimate's ``gamma`` with the uncertainty ``u``
-    (None: not given): (|r| - every allowance) per judged knee-step, N m."""
+    (their phase less ``lag_ticks``, rounded to the grid) at the estimate's ``gamma`` with the
+    uncertainty ``u`` (None: not given) and the phase uncertainty ``w`` ticks (None: not
+    given): (|r| - every allowance) per judged knee-step, N m; ``where``, a list, gets each
+    step's tick."""
     wearer = Wearer(body, gait, CadenceSchedule.constant(gamma_t),
                     sensors=SensorConfig.ideal(), phase0=0.0)
     plant = wearer.start_plant()
@@ -121,15 +124,17 @@ def _walk(body, gait, rows, table, gamma_t: float, gamma: float, u, cycles: floa
     out = []
     for _ in range(int(cycles * gait.cycle_time_s / gamma_t / dt)):
         phi, rate, acc = wearer.truth(wearer.t_s)
-        k = int(round(phi % 1.0 * n)) % n
+        k = int(round(phi % 1.0 * n - lag_ticks)) % n
         device = np.array(wearer.reference.at(phi, rate, acc)[6:])
-        res.begin(k, plant.q.copy(), plant.qd.copy(), device, gamma, u)
+        res.begin(k, plant.q.copy(), plant.qd.copy(), device, gamma, u, w)
         wearer.step(dt, device)
         r = res.end(plant.qd.copy(), dt)
         for x, a, p, c in zip(r, res.allowance_nm, res.phase_allowance_nm,
                               res.cadence_allowance_nm):
             if math.isfinite(x):
                 out.append(abs(x) - a - p - c)
+                if where is not None:
+                    where.append(k)
     return np.array(out)
 
 
@@ -152,14 +157,15 @@ def test_the_driver_reads_the_estimates_cadence_sigma_as_the_guards_uncertainty(
     """``gait/estimate``'s eighth value, the EKF's ``sqrt(P[1, 1])`` (strides/s), becomes the
     guard's time-scale uncertainty, ``CADENCE_SIGMAS`` of it in time scale; an estimate
     without one (seven values, NaN: an estimator with no covariance) gives none, and a stale
-    estimate neither a time scale nor an uncertainty."""
+    estimate neither a time scale nor an uncertainty. The ninth, ``sqrt(P[0, 0])`` (cycles),
+    becomes the phase uncertainty, ``PHASE_SIGMAS`` of it in ticks, the same way."""
     import time
     from types import SimpleNamespace
 
     from std_msgs.msg import Float64MultiArray
 
     from orthosis_ros.control.phase import PhaseEKF, PhasePortraitEstimator, ThighReference
-    from orthosis_ros.nodes.driver_cadence import CADENCE_SIGMAS, DriverCadence
+    from orthosis_ros.nodes.driver_cadence import CADENCE_SIGMAS, PHASE_SIGMAS, DriverCadence
 
     d = DriverCadence()
     d.gait = SimpleNamespace(cycle_time_s=8.0)
@@ -180,3 +186,65 @@ def test_the_driver_reads_the_estimates_cadence_sigma_as_the_guards_uncertainty(
     ekf = PhaseEKF(ref)
     assert ekf.rate_sigma_hz == pytest.approx(math.sqrt(ekf.P[1, 1]), rel=1e-15)
     assert math.isnan(PhasePortraitEstimator(ref).rate_sigma_hz)
+    # the ninth value, the phase's sigma (cycles), as ticks of the guard's table
+    assert d.phase_uncertainty_ticks(time.monotonic(), 800) is None  # the last had none
+    d._on_estimate(Float64MultiArray(data=[0.0, 0.1, 0.135, 1.0, 0.8, 0.0, 0.0, 0.01, 0.003]))
+    now = time.monotonic()
+    assert d.phase_uncertainty_ticks(now, 800) == pytest.approx(PHASE_SIGMAS * 0.003 * 800)
+    assert d.phase_uncertainty_ticks(now + 1.0, 800) is None  # stale, as the time scale
+    for bad in (math.nan, -0.1):
+        d._on_estimate(Float64MultiArray(data=[0.0, 0.1, 0.135, 1.0, 0.8, 0.0, 0.0, 0.01, bad]))
+        assert d.phase_uncertainty_ticks(time.monotonic(), 800) is None
+    assert ekf.phase_sigma == pytest.approx(math.sqrt(ekf.P[0, 0]), rel=1e-15)
+    assert math.isnan(PhasePortraitEstimator(ref).phase_sigma)
+
+
+def _changes(rows, n):
+    """The ticks whose judged rows differ from the tick before's (on the table's clock)."""
+    j = [tuple(rows(k, np.zeros(2), np.zeros(2))[2]) for k in range(n)]
+    return j, [k for k in range(n) if j[k] != j[k - 1]]
+
+
+@pytest.mark.parametrize("w", [0.0, 0.4, 2.5, 7.0])
+def test_a_tick_judges_only_where_its_rows_hold_over_the_phase_uncertainty(model, w):
+    """With a phase uncertainty of ``w`` ticks a tick judges its knees only if the judged rows
+    are the same over every tick within ``ceil(w + 1/2)`` of it (at least its neighbours), a
+    brute-force count over the table's own judged rows; elsewhere it judges as on the table's
+    clock."""
+    body, gait, table, rows = model
+    n = table.t_s.size
+    judged, changes = _changes(rows, n)
+    assert changes  # not vacuous: the gait switches contact
+    m = max(1, math.ceil(w + 0.5))
+    for k in range(n):
+        out = rows(k, table.q[k, KNEE_INDEX], table.qd[k, KNEE_INDEX], 1.0, 0.1,
+                   phase_uncertainty_ticks=w)
+        holds = all(judged[(k + i) % n] == judged[k] for i in range(-m, m + 1))
+        assert tuple(out[2]) == (judged[k] if holds else (False, False)), (k, w)
+
+
+def test_a_wearer_ahead_of_the_reference_is_not_judged_across_the_root_switch(model):
+    """The false trip of session 9's upright main job: the wearer 2.5 ticks ahead of the
+    reference (the EKF's error after the 15 % step reached 3.5 ticks, its 3 sigma 12), the rear
+    knee near the front toe taking the root read through the rear-rooted rows. Without the phase
+    uncertainty the knee-steps within 3 ticks before a change of the judged rows read over the
+    80 N m bound on the upright gait; with it (w = the lag: ceil(w + 1/2) = 3 ticks) none is
+    judged there. Elsewhere the smooth phase error stays (README, "The change of the judged
+    rows")."""
+    body, gait, table, rows = model
+    n = table.t_s.size
+    _, changes = _changes(rows, n)
+    bound = GuardConfig().residual_bound_nm
+
+    def near(ticks):  # within 3 ticks before a change (the wearer may be past it)
+        return np.array([any(0 < (c - k) % n <= 3 for c in changes) for k in ticks])
+
+    worst = {}
+    for w in (None, 2.5):
+        where = []
+        e = _walk(body, gait, rows, table, 1.0, 1.0, None, lag_ticks=2.5, w=w, where=where)
+        m = near(where)
+        worst[w] = e[m].max() if m.any() else -math.inf
+    if gait.contact_model == "rollover":
+        assert worst[None] > bound, worst
+    assert worst[2.5] == -math.inf, worst

@@ -14,6 +14,7 @@ the simulated parts come in from the shell.
 
 from __future__ import annotations
 
+import bisect
 import math
 from typing import Any, Callable, NamedTuple
 
@@ -141,6 +142,16 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
     the switch at 1.25 times the cadence (``test_residual_time_scale``). So with the
     sensitivity a tick next to such a change judges no knee (two to four ticks per switch).
 
+    The change of the judged rows, at an uncertain phase (``rows(..., phase_uncertainty_ticks=
+    w)``, the estimator's, in ticks). The wearer may be ``w`` ticks from the reference's tick,
+    and half a tick more by its rounding: a tick judges only while the judged rows are the same
+    over every tick within ``ceil(w + 1/2)`` of it (w = 0 or None: the neighbours, as above).
+    On the upright gait the EKF's phase error reached 3.5 ticks in the cycle after a 15 %
+    cadence step (its sigma there 4 ticks); read through the rear-rooted rows, the front-rooted
+    wearer gave -371 N m two ticks before the root switch, and a false trip. Only the form is
+    widened so: the phase sensitivity stays the half tick's (the bound absorbs the rest of a
+    smooth phase error: README, "The change of the judged rows").
+
     The cadence's uncertainty (``rows(k, q, qd, gamma, u)``: a sixth value, (2,) N m). The
     estimate's ``gamma`` lags the wearer's ``gamma_t`` after a change of pace. For a wearer on
     the gait at ``gamma_t``, ``q = q_0``, ``q' = gamma_t q_0'``, ``q'' = gamma_t^2 q_0''`` at
@@ -186,8 +197,7 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
     # at an estimated phase the wearer may be in the neighbouring tick's load case: a tick
     # next to a change of the judged rows (a contact switch, the front toe taking the root)
     # judges no knee (the rows' form itself is uncertain there; the notes)
-    judged_est = [judged[k] if judged[k - 1] == judged[k] == judged[(k + 1) % n] else none
-                  for k in range(n)]
+    reach = _constant_reach(judged)  # ticks each side over which a tick's judged rows hold
     zero = np.zeros(2)
     still: dict[int, tuple[float, float]] = {}  # tick -> the model's torque in its pose, still
     sens: dict[int, tuple[float, ...]] = {}  # tick -> (e_G right, left, e_V right, left)
@@ -231,7 +241,7 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
         return out
 
     def rows(k: int, q, qd, time_scale: float | None = None,
-             uncertainty: float | None = None):
+             uncertainty: float | None = None, *, phase_uncertainty_ticks: float | None = None):
         if time_scale is None:  # the table's clock: no phase sensitivity to give
             A, c = dyn.knee_rows(k, q, qd)
             return A, c, judged[k], required[k]
@@ -249,15 +259,35 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
             if u > 0 and any(judged[k]):
                 extra = (cadence_allowance(gamma, u, *cadence_terms(k)),)
             return (A, c, judged[k], req, (0.0, 0.0), *extra)
-        if not any(judged_est[k]):
+        w = 0.0
+        if phase_uncertainty_ticks is not None and math.isfinite(phase_uncertainty_ticks):
+            w = max(0.0, float(phase_uncertainty_ticks))
+        if not any(judged[k]) or reach[k] < max(1, math.ceil(w + 0.5)):
             return (A, c, none, req, (0.0, 0.0), *extra)
         if u > 0:
             extra = (cadence_allowance(gamma, u, *cadence_terms(k)),)
         eg0, eg1, ev0, ev1 = phase_terms(k)
         # at an uncertain cadence, the phase sensitivity at the fastest the wearer may walk
         s2 = (gamma + u) ** 2
-        return (A, c, judged_est[k], req, (eg0 + s2 * ev0, eg1 + s2 * ev1), *extra)
+        return (A, c, judged[k], req, (eg0 + s2 * ev0, eg1 + s2 * ev1), *extra)
     return rows
+
+
+def _constant_reach(judged: list) -> list[int]:
+    """For each tick of a cyclic table, the most ticks ``m`` either side over which its entry
+    of ``judged`` holds (``judged[(k + i) % n] == judged[k]`` for every ``|i| <= m``; ``n``
+    for a table that never changes)."""
+    n = len(judged)
+    changes = [k for k in range(n) if judged[k] != judged[k - 1]]  # differs from the tick before
+    if not changes:
+        return [n] * n
+    out = []
+    for k in range(n):
+        j = bisect.bisect_right(changes, k)  # the first change after k, cyclically
+        ahead = (changes[j % len(changes)] - k) % n or n
+        behind = (k - changes[j - 1]) % n + 1  # back to the tick before the last change
+        out.append(min(ahead, behind) - 1)
+    return out
 
 
 def cadence_allowance(gamma: float, uncertainty: float, alpha, beta1) -> tuple[float, float]:

@@ -448,7 +448,8 @@ class DriverGuard:
     def step(self, now_s: float, q, qd, ratio, double_support: bool,
              reference_qd=None, tick: int | None = None,
              time_scale: float | None = None,
-             time_scale_uncertainty: float | None = None) -> GuardOutput:
+             time_scale_uncertainty: float | None = None,
+             phase_uncertainty_ticks: float | None = None) -> GuardOutput:
         """The torque to apply this period.
 
         ``q``, ``qd``: the encoder's knee angles (rad) and rates (rad/s), (2,); ``ratio``: the
@@ -458,8 +459,8 @@ class DriverGuard:
         motion-against-torque check (:meth:`observe` after the step; None: not judged);
         ``time_scale``: the cadence the reference carries over the table's, when its phase is
         an estimate's (None: the table's own clock; see :class:`TorqueResidual`);
-        ``time_scale_uncertainty``: how far the wearer's cadence may be from it (the
-        estimator's, :class:`TorqueResidual`; None: not given).
+        ``time_scale_uncertainty``, ``phase_uncertainty_ticks``: how far the wearer's cadence
+        and phase (ticks) may be from them (the estimator's, :class:`TorqueResidual`).
         """
         self.watchdog(now_s)
         encoder_ok = self._encoder(now_s, q, reference_qd)
@@ -518,7 +519,8 @@ class DriverGuard:
             if mode == GuardMode.ASSIST and now_s - self._assist_since >= cfg.residual_settle_s \
                     and tick is not None and encoder_ok \
                     and math.isfinite(float(qd[0])) and math.isfinite(float(qd[1])):
-                self.residual.begin(tick, q, qd, knee, time_scale, time_scale_uncertainty)
+                self.residual.begin(tick, q, qd, knee, time_scale, time_scale_uncertainty,
+                                    phase_uncertainty_ticks)
                 self._res_step = (tick, time_scale, time_scale_uncertainty)
             else:
                 self.residual.clear()

@@ -256,6 +256,11 @@ class PhaseEKF(PhaseEstimator):
         """The phase rate's standard deviation, ``sqrt(P[1, 1])`` (strides/s)."""
         return math.sqrt(max(self.p11, 0.0))
 
+    @property
+    def phase_sigma(self) -> float:
+        """The phase's standard deviation, ``sqrt(P[0, 0])`` (cycles)."""
+        return math.sqrt(max(self.p00, 0.0))
+
     def _start(self, x: PhaseInput) -> None:
         # the reference phase that best explains the first sample (angle and rate sign)
         ref = self.ref

@@ -342,6 +342,13 @@ class PhaseEstimator:
         its motion check no cadence uncertainty: ``gait/estimate``'s ``cadence_sigma_hz``)."""
         return math.nan
 
+    @property
+    def phase_sigma(self) -> float:
+        """The estimate's own standard deviation of the phase (cycles), from the estimator's
+        covariance; NaN for an estimator that keeps none (the driver then takes the phase as
+        within half a tick: ``gait/estimate``'s ``phase_sigma``)."""
+        return math.nan
+
     def predict(self, t_s: float, max_age_s: float) -> PhaseEstimate:
         """The estimate at ``t_s`` (s), for a consumer that ticks between samples.
 

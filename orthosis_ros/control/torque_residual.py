@@ -39,7 +39,9 @@ class TorqueResidual:
     from the estimator's own covariance) the model is asked ``rows(k, q, qd, gamma, u)`` and a
     sixth value, the model's error for a wearer anywhere in ``gamma +- u`` (2,) N m, is kept in
     :attr:`cadence_allowance_nm`, which the guard adds as well
-    (:func:`orthosis_ros.control.drive.knee_model`'s notes).
+    (:func:`orthosis_ros.control.drive.knee_model`'s notes). A phase uncertainty (ticks, from
+    the estimator's covariance) goes to the model as ``phase_uncertainty_ticks=``: it judges no
+    knee that near a change of its rows.
 
     Also kept: a histogram of ``|r|`` (0.25 N m bins to 1000 N m) for the distribution the
     bound is set from (:meth:`quantiles`).
@@ -67,17 +69,23 @@ class TorqueResidual:
         self.r, self.judged, self._pending = [0.0, 0.0], (False, False), None
 
     def begin(self, k: int, q, qd, tau_applied, time_scale: float | None = None,
-              time_scale_uncertainty: float | None = None) -> None:
+              time_scale_uncertainty: float | None = None,
+              phase_uncertainty_ticks: float | None = None) -> None:
         """A step from the measured state ``q`` (rad), ``qd`` (rad/s) at tick ``k`` under the
         knee torques ``tau_applied`` (N m), each (2,); ``time_scale`` the cadence the
         reference carries over the table's (None: the table's own clock);
-        ``time_scale_uncertainty`` how far the wearer's may be from it (None or 0: known)."""
+        ``time_scale_uncertainty`` how far the wearer's may be from it (None or 0: known);
+        ``phase_uncertainty_ticks`` how far the wearer's phase may be from the tick's (None:
+        within half a tick), handed to the model as ``phase_uncertainty_ticks=`` (with a time
+        scale only)."""
+        extra = ({} if phase_uncertainty_ticks is None
+                 else {"phase_uncertainty_ticks": phase_uncertainty_ticks})
         if time_scale is None:
             out = self.rows(k, q, qd)
         elif time_scale_uncertainty is None:
-            out = self.rows(k, q, qd, time_scale)
+            out = self.rows(k, q, qd, time_scale, **extra)
         else:
-            out = self.rows(k, q, qd, time_scale, time_scale_uncertainty)
+            out = self.rows(k, q, qd, time_scale, time_scale_uncertainty, **extra)
         A, c, observed = out[:3]
         # the wearer's expected share: what the gait requires at the tick (a 4th value of the
         # rows, when the model gives it) less what the driver applies. A wearer assisted at

@@ -16,6 +16,13 @@ The EKF publishes its own standard deviation of the cadence (``cadence_sigma_hz`
 span of time scales the wearer may be at, and widens its bound by the model's error over it
 (:func:`orthosis_ros.control.drive.knee_model`, "The cadence's uncertainty"). An estimate
 without one (another estimator, NaN): no uncertainty, the bound as before.
+
+The estimate's phase is uncertain too: the EKF publishes ``phase_sigma`` (``sqrt(P[0, 0])``,
+cycles) and the guard is handed ``PHASE_SIGMAS x sigma`` in ticks of its table. Where the
+judged rows change (a contact switch, the front toe taking the root) the wearer may be on the
+other side of the change that far from the reference's tick; the guard's model judges no knee
+within that span of a change (:func:`orthosis_ros.control.drive.knee_model`, "The change of
+the judged rows"). None given: the phase within half a tick, as before.
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ from std_msgs.msg import Float64MultiArray
 
 from ..ros import topics
 
-__all__ = ["DriverCadence", "MAX_TIME_SCALE", "CADENCE_SIGMAS"]
+__all__ = ["DriverCadence", "MAX_TIME_SCALE", "CADENCE_SIGMAS", "PHASE_SIGMAS"]
 
 #: the largest cadence over the nominal the guard's model takes from an estimate (the
 #: simulated wearer's cadence schedule allows up to 3)
@@ -36,6 +43,10 @@ MAX_TIME_SCALE = 3.0
 #: Gaussian's 99.7 %); the EKF's error on the simulated wearer through a 15 % step stayed
 #: within 1.7 of them (README, "The cadence's uncertainty")
 CADENCE_SIGMAS = 3.0
+#: the phase's uncertainty handed to the guard, in the estimate's standard deviations: 3, as
+#: the cadence's; the EKF's phase error on the simulated wearer through a 15 % step stayed
+#: within 1.4 of them (README, "The change of the judged rows")
+PHASE_SIGMAS = 3.0
 
 
 class DriverCadence:
@@ -44,11 +55,13 @@ class DriverCadence:
 
     est_scale: float | None = None
     est_sigma: float | None = None  # the time scale's standard deviation, if given
+    est_phase_sigma: float | None = None  # the phase's (cycles), if given
     est_at_s = -math.inf
 
     def estimate_subscription(self):
         """Subscribe to ``gait/estimate`` (forgetting any earlier estimate)."""
         self.est_scale, self.est_sigma, self.est_at_s = None, None, -math.inf
+        self.est_phase_sigma = None
         return self.create_subscription(Float64MultiArray, topics.GAIT_ESTIMATE,
                                         self._on_estimate, 10)
 
@@ -58,6 +71,9 @@ class DriverCadence:
         ok = math.isfinite(gamma) and 0.0 <= gamma <= MAX_TIME_SCALE
         sigma = float(d[7]) * self.gait.cycle_time_s if len(d) >= 8 else math.nan
         self.est_sigma = sigma if ok and math.isfinite(sigma) and sigma >= 0.0 else None
+        phase_sigma = float(d[8]) if len(d) >= 9 else math.nan
+        self.est_phase_sigma = (phase_sigma if ok and math.isfinite(phase_sigma)
+                                and phase_sigma >= 0.0 else None)
         self.est_scale, self.est_at_s = (gamma if ok else None), time.monotonic()
 
     def time_scale(self, now_s: float) -> float | None:
@@ -73,3 +89,11 @@ class DriverCadence:
         if self.est_sigma is None or self.time_scale(now_s) is None:
             return None
         return CADENCE_SIGMAS * self.est_sigma
+
+    def phase_uncertainty_ticks(self, now_s: float, n_ticks: int) -> float | None:
+        """How far the wearer's phase may be from the reference's, in ticks of a table of
+        ``n_ticks`` per cycle: :data:`PHASE_SIGMAS` of the estimate's own standard deviation,
+        or None (none given, or no time scale)."""
+        if self.est_phase_sigma is None or self.time_scale(now_s) is None:
+            return None
+        return PHASE_SIGMAS * self.est_phase_sigma * n_ticks

@@ -59,7 +59,7 @@ from ..ros.spin import run_node
 from ..ros import topics
 
 ESTIMATE_LABELS = ("t_s", "phase", "cadence_hz", "confidence", "t_cycle_s", "stamp_sec",
-                   "stamp_nanosec", "cadence_sigma_hz")
+                   "stamp_nanosec", "cadence_sigma_hz", "phase_sigma")
 PHASE_LABELS = ("t_s", "t_cycle_s", "cycle_fraction", "stance_right", "contact_index", "cycle")
 #: a gap between two IMU samples longer than this (s) is a sensor fault of the estimate: the
 #: safety monitor's stale limit at the default 100 Hz (15 periods), not the estimators' own
@@ -283,7 +283,7 @@ class GaitPhasePublisher(Node):
         sec, nsec = divmod(now_ns, 1_000_000_000)
         self.pub_est.publish(self.est_writer.write(
             (now, phase, rate, confidence, t_cycle, float(sec), float(nsec),
-             self.estimator.rate_sigma_hz)))
+             self.estimator.rate_sigma_hz, self.estimator.phase_sigma)))
         m = reference_msg(JOINTS, t_cycle, tb.q[i], tb.dq_dphase[i] * rate,
                           tb.d2q_dphase2[i] * rate * rate)
         m.header.frame_id = self.p["run_token"]  # the driver takes references of this run only

@@ -520,7 +520,8 @@ class SimDriver(DriverCadence, DriverDesignTakeUp, DriverReports, LifecycleNode)
         q, qd = self.enc if self.enc is not None else self._encoder()
         out = self.guard.step(now, q, qd, ratio, bool(self.table.double_support[k]),
                               self.table.qd[k, KNEE_INDEX], k_ref, self.time_scale(now),
-                              self.time_scale_uncertainty(now))
+                              self.time_scale_uncertainty(now),
+                              self.phase_uncertainty_ticks(now, n))
         device = np.array(out.knee_torque_nm)
         pinion = np.array(out.pinion_torque_nm)
         if p["fault_torque_saturation_nm"] > 0:  # a weak drive: less, never more
