@@ -1,7 +1,7 @@
 """Launch the assist controller against the simulated driver (ROS installs with `launch`).
 
 ``ros2 launch orthosis_ros bringup.launch.py [cycles:=2] [rate_hz:=100.0] [cycle_time_s:=8.0]
-[assist_level:=1.0] [estimator:=ekf] [cadence_schedule:=step:1.0,1.25@8s] [stride_cv:=0.0]
+[assist_level:=1.0] [estimator:=ekf] [cadence_schedule:=step:1.0,1.15@8s] [stride_cv:=0.0]
 [min_phase_confidence:=0.5] [params_file:=...] [executor:=events|single]``
 
 ``estimator:=clock cadence_schedule:=none`` is the paper's fixed playback (bringup's
@@ -105,7 +105,7 @@ def generate_launch_description():
                         "switches, or clock (with cadence_schedule:=none: the paper's fixed "
                         "playback)"),
         DeclareLaunchArgument(
-            "cadence_schedule", default_value="step:1.0,1.25@8s",
+            "cadence_schedule", default_value="step:1.0,1.15@8s",
             description="the simulated wearer's cadence schedule (factors of the nominal "
                         "cadence, e.g. constant:0.8); none: no wearer"),
         DeclareLaunchArgument("stride_cv", default_value="0.0",

@@ -54,12 +54,13 @@ def test_estimate_follows_a_cadence_step(env):
 @pytest.mark.flaky(reruns=2)
 def test_the_default_run_follows_a_cadence_step(env):
     """``orthosis bringup`` on its defaults (what ``bash scripts/run`` runs): the wearer walks
-    one stride at the nominal cadence (8 s), then 25 % faster; the EKF estimates the phase
+    one stride at the nominal cadence (8 s), then 15 % faster (25 % until session 10: on the
+    upright run gait that is over the motor's speed, bringup_config); the EKF estimates the phase
     from the thigh IMU and heel switches, the dynamics node assists at the estimate with the
     default assist level (1.0: the simulated wearer gives no torque of their own). The phase
     error is against the wearer's true phase (the sim layer's, published with each tick's
     stamp), before and after the change; issue 11's targets are 2 % steady and back under 3 %
-    within 2 strides of a 25 % step."""
+    within 2 strides of a 25 % step (test_estimate_follows_a_cadence_step runs that one)."""
     proc = subprocess.run([sys.executable, '-m', 'orthosis_ros.commands.cli', 'bringup'],
                           env=env, capture_output=True, text=True, timeout=240)
     out = proc.stdout + proc.stderr
@@ -81,7 +82,7 @@ def test_the_default_run_follows_a_cadence_step(env):
                   r'([0-9.]+)', proc.stdout)
     assert c, out
     est, true = float(c.group(1)), float(c.group(2))
-    assert true == pytest.approx(1.25 * 60 / 8.0, abs=0.01), out  # the schedule's 1.25x
+    assert true == pytest.approx(1.15 * 60 / 8.0, abs=0.01), out  # the schedule's 1.15x
     assert est == pytest.approx(true, rel=0.03), out
     g = re.search(r'confident ([0-9]+) % of the time, assist on ([0-9]+) % of the ticks',
                   proc.stdout)

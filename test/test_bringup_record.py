@@ -137,6 +137,7 @@ def test_recorded_device_is_the_one_the_feed_forward_wore(env, tmp_path, device)
     from orthosis_ros.core.dynamics import joint_torques
     from orthosis_ros.core.gait import evaluate_gait
     from orthosis_ros.core.kinematics import JOINTS
+    from orthosis_ros.core.time_scaling import knee_torque_core
     from orthosis_ros.nodes.dynamics_node import OUTPUT_LABELS
     from orthosis_ros.recording.run_config import load_run_config
     from orthosis_ros.ros.paths import config_path
@@ -167,6 +168,8 @@ def test_recorded_device_is_the_one_the_feed_forward_wore(env, tmp_path, device)
     knees = [JOINTS.index('right_knee'), JOINTS.index('left_knee')]
 
     def knee_torque(b):
+        if gait.contact_model == 'rollover':  # heel strike and rollover: the core's own path
+            return knee_torque_core(b, gait, t / gait.cycle_time_s, 1.0 / gait.cycle_time_s)
         g = close_double_support(b, evaluate_gait(gait, t))
         return joint_torques(b, g.q, g.qd, g.qdd, g.stance_right, g.double_support)[:, knees]
 

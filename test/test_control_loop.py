@@ -30,6 +30,7 @@ from orthosis_ros.core import fourbar as fb
 from orthosis_ros.core.body import load_body
 from orthosis_ros.core.gait import CONTACT_PHASES, evaluate_gait, load_gait
 from orthosis_ros.core.reference import reference_table
+from orthosis_ros.ros.paths import RUN_GAIT_FILE
 from orthosis_ros.sim.plant import KneePlant, MotorConfig, winding_step
 from orthosis_ros.sim.sensors import SensorFaults
 
@@ -527,7 +528,7 @@ def test_bringup_loop_equals_single_tick_by_tick_and_records_the_same_topics(env
     body = dressed_body(load_body(REPO_ROOT / "config" / "body.yaml"),
                         load_device(REPO_ROOT / "config" / "device.yaml"),
                         fb.load_mechanism(REPO_ROOT / "config" / "mechanism_paper.yaml"))
-    gait = load_gait(REPO_ROOT / "config" / "gait_reduced.yaml", cycle_time_s=CYCLE_S)
+    gait = load_gait(REPO_ROOT / "config" / RUN_GAIT_FILE, cycle_time_s=CYCLE_S)  # bringup's
     ns = lambda h: h.stamp.sec * 1_000_000_000 + h.stamp.nanosec  # noqa: E731
     tick = {ns(m.header): k for k, m in enumerate(loop["/gait/reference"])}
     zmp = {tick[ns(m.header)]: m.point.x for m in loop["/zmp"]}

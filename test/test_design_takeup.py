@@ -28,6 +28,7 @@ from numpy.testing import assert_allclose
 
 from orthosis_ros.ros import takeup_worker
 from orthosis_ros.ros.takeup import DesignTakeUp
+from orthosis_ros.ros.paths import RUN_GAIT_FILE
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -507,7 +508,7 @@ def test_the_phase_estimate_controller_takes_up_a_design_off_the_control_thread(
     node.pub_out.publish = published.append
     try:
         assert node.phase_ctl is not None and node.takeup.worker == "process"
-        gait = load_gait(REPO / "config/gait_reduced.yaml")
+        gait = load_gait(REPO / "config" / RUN_GAIT_FILE)  # the node's default gait
         mapping = yaml.safe_load((REPO / "config/mechanism_paper.yaml").read_text())
         mapping["mounting_angle_deg"] = 37.0
         new = fb.from_mapping(mapping)
@@ -523,7 +524,7 @@ def test_the_phase_estimate_controller_takes_up_a_design_off_the_control_thread(
 
         def tick(k):
             t = k / rate_hz
-            g = evaluate_gait(gait, t)
+            g = gait_samples(node.ctl.body, gait, t, close=False)  # either contact model
             node._on_reference(serialize_cdr(reference_msg(JOINTS, t, g.q[0], g.qd[0],
                                                            g.qdd[0])))
             return np.array(deserialize_message(published[-1], Float64MultiArray).data[i:i + 2])

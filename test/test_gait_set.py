@@ -14,6 +14,7 @@ import yaml
 from numpy.testing import assert_allclose
 
 from orthosis_ros.core import optimizer as op
+from orthosis_ros.ros.paths import RUN_GAIT_FILE
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "config"
@@ -79,7 +80,8 @@ def test_cli_reports_per_gait(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     report = json.loads((out / "report.json").read_text())
     per_gait = report["verification_per_gait"]
-    assert [v["gait"] for v in per_gait] == ["gait_reduced.yaml @ 7 s", "gait_reduced.yaml @ 9 s"]
+    # optimize's gait: the run's (ros.paths.RUN_GAIT_FILE) at each cycle time
+    assert [v["gait"] for v in per_gait] == [f"{RUN_GAIT_FILE} @ 7 s", f"{RUN_GAIT_FILE} @ 9 s"]
     assert report["verified_on_every_gait"] == all(v["ok"] for v in per_gait)
     # one design, one knee range: the same dead-point margin on both cadences
     assert per_gait[0]["dead_point_margin_deg"] == pytest.approx(

@@ -162,18 +162,20 @@ def test_analyze_prints_the_peak_beside_the_papers(tmp_path, capsys):
 
 
 def test_it_is_the_default_and_the_crouch_gait_is_one_by_name(tmp_path, capsys):
-    """Without a gait, analyze loads config/gait_upright.yaml. The nodes, bringup, optimize
-    (a design is published to the running controller: sized on its gait) and a bag without
-    its configs run the crouch gait for now (RUN_GAIT_FILE: the
-    main job on the upright gait de-energises a knee by the torque residual after the cadence
-    step, README); ``--gait`` gives one gait to every node of a bringup, the loop's too."""
+    """Without a gait, analyze loads config/gait_upright.yaml. The nodes, bringup and optimize
+    (a design is published to the running controller: sized on its gait) run it too
+    (RUN_GAIT_FILE, since session 10: until the driver's torque residual judged the wearer at
+    the estimate's phase uncertainty they ran the crouch gait, and this asserted
+    RUN_GAIT_FILE == CROUCH_GAIT_FILE). A bag without its configs is recomputed on the crouch
+    gait, which every run recorded before the configs were ran. ``--gait`` gives one gait to
+    every node of a bringup, the loop's too."""
     import argparse
 
     from orthosis_ros.commands import bringup, bringup_config, optimize
     from orthosis_ros.recording.run_config import load_run_config
     from orthosis_ros.ros.paths import CROUCH_GAIT_FILE, DEFAULT_GAIT_FILE, RUN_GAIT_FILE
     assert (DEFAULT_GAIT_FILE, CROUCH_GAIT_FILE) == ("gait_upright.yaml", "gait_reduced.yaml")
-    assert RUN_GAIT_FILE == CROUCH_GAIT_FILE
+    assert RUN_GAIT_FILE == DEFAULT_GAIT_FILE
     assert cli.main(["analyze", "--no-figures", "--out", str(tmp_path / "a")]) == 0
     head = capsys.readouterr().out.splitlines()[0]
     assert "gait_upright.yaml" in head and "the paper: 118.5 N m" in head
@@ -184,7 +186,7 @@ def test_it_is_the_default_and_the_crouch_gait_is_one_by_name(tmp_path, capsys):
     ns = bringup.build_parser().parse_args([])
     assert Path(bringup_config.config_files(params, bringup_config.overrides(ns))["gait"]
                 ).name == RUN_GAIT_FILE
-    assert load_run_config(None).texts["gait"] == (CONFIG / RUN_GAIT_FILE).read_text()
+    assert load_run_config(None).texts["gait"] == (CONFIG / CROUCH_GAIT_FILE).read_text()
     upright = str(CONFIG / DEFAULT_GAIT_FILE)
     for mode in ("single", "loop"):
         ns = bringup.build_parser().parse_args(["--gait", upright, "--mode", mode,

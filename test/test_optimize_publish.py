@@ -124,11 +124,13 @@ def test_publish_reaches_a_late_transient_local_subscriber(tmp_path: Path) -> No
 def test_a_design_that_fails_its_check_is_not_published(tmp_path: Path) -> None:
     """Safety first: without --publish-failing, a design the fine-grid check refuses does not
     go out to a running controller; the reason names each failed check against its
-    requirement (the budget here is too small for a feasible design)."""
+    requirement (the budget here is too small for a feasible design on the crouch gait; on
+    the upright run gait this budget and seed find one that passes)."""
     out = tmp_path / "opt"
     proc = subprocess.run(
         [sys.executable, "-m", "orthosis_ros.commands.cli", "optimize", "--population", "10",
-         "--generations", "5", "--seed", "2", "--out", str(out), "--no-progress", "--publish"],
+         "--generations", "5", "--seed", "2", "--out", str(out), "--no-progress", "--publish",
+         "--gait", str(REPO / "config" / "gait_reduced.yaml")],
         cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1, proc.stderr
     assert "not published" in proc.stderr and "Traceback" not in proc.stderr

@@ -44,6 +44,7 @@ from orthosis_ros.core.body import load_body  # noqa: E402
 from orthosis_ros.core.gait import load_gait  # noqa: E402
 from orthosis_ros.core.time_scaling import phase_table  # noqa: E402
 from orthosis_ros.nodes.gait_phase import ESTIMATE_MAX_AGE_S  # noqa: E402
+from orthosis_ros.ros.paths import RUN_GAIT_FILE  # noqa: E402
 from orthosis_ros.ros.heartbeat import state_text  # noqa: E402
 from orthosis_ros.ros.run_session import stop_process_groups  # noqa: E402
 
@@ -205,7 +206,7 @@ def _imu(t_s: float, angle_rad: float, rate_rad_s: float) -> Imu:
 # a sensor fault of the estimate (confidence 0 for 0.5 s); rerun rather than loosen the judging
 @pytest.mark.flaky(reruns=2)
 def test_an_imu_that_stops_is_not_confident_after_the_estimates_age_limit(env):
-    gait = load_gait(REPO / "config" / "gait_reduced.yaml", cycle_time_s=8.0)
+    gait = load_gait(REPO / "config" / RUN_GAIT_FILE, cycle_time_s=8.0)  # the node's default
     ref = ThighReference.from_table(phase_table(load_body(REPO / "config" / "body.yaml"), gait),
                                     gait)
     listener = Listener()

@@ -21,7 +21,7 @@ safety changes to rerun (:class:`orthosis_ros.recording.rerun_export.LiveStream`
 
 The phase source (issue 11). By default a simulated wearer in the driver walks on
 ``--cadence-schedule`` (:data:`DEFAULT_CADENCE_SCHEDULE`: one stride at the nominal cadence,
-then 25 % faster; :func:`orthosis_ros.sim.wearer.parse_cadence_schedule`), seen through the
+then 15 % faster; :func:`orthosis_ros.sim.wearer.parse_cadence_schedule`), seen through the
 orthosis's sensors; ``--estimator`` (:data:`DEFAULT_ESTIMATOR`: the EKF, which meets the
 issue's targets in benchmarks/bench_phase.py) estimates the phase from them, told that the walk
 starts at the gait's phase 0 with the gait (``--unknown-start``: not told), the dynamics node
@@ -122,7 +122,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--cadence-schedule", metavar="SPEC", default=DEFAULT_CADENCE_SCHEDULE,
                    action=_PhaseOption,
                    help="the simulated wearer walks on this cadence schedule (default "
-                        f"{DEFAULT_CADENCE_SCHEDULE!r}: 25 %% faster after one stride), e.g. "
+                        f"{DEFAULT_CADENCE_SCHEDULE!r}: 15 %% faster after one stride), e.g. "
                         "'constant:0.8', 'ramp:1.0,1.4@10s-30s', "
                         "'stop:1.0,0@10s-11s,1.0@16s-17s' (factors of the nominal cadence); "
                         "'none': no wearer, the plant plays the reference")

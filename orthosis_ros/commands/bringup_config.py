@@ -26,10 +26,13 @@ __all__ = ["ESTIMATOR_CHOICES", "DEFAULT_ESTIMATOR", "DEFAULT_CADENCE_SCHEDULE",
 #: needs no numpy import to build its parser)
 ESTIMATOR_CHOICES = ("clock", "phase_portrait", "ekf", "adaptive_oscillator")
 
-#: the default run: the wearer walks one stride at the nominal cadence, then 25 % faster, and
-#: the EKF (the estimator that meets issue 11's targets in benchmarks/bench_phase.py) follows
+#: the default run: the wearer walks one stride at the nominal cadence, then 15 % faster, and
+#: the EKF (the estimator that meets issue 11's targets in benchmarks/bench_phase.py) follows.
+#: 15 %, not 25 % (the crouch gait's): on the upright gait with the paper four-bar the pinion
+#: turns at up to ~124 rpm at the nominal cadence, so 25 % faster is past the motor's 151.5 rpm
+#: (README, "The motor's speed"); the default step stays one the motor follows
 DEFAULT_ESTIMATOR = "ekf"
-DEFAULT_CADENCE_SCHEDULE = "step:1.0,1.25@8s"
+DEFAULT_CADENCE_SCHEDULE = "step:1.0,1.15@8s"
 #: --cadence-schedule none: no wearer (the driver's plant follows the reference)
 NO_WEARER = "none"
 
@@ -252,7 +255,7 @@ def check_drive_limits(params_file: str, values: dict[str, dict]) -> None:
 
 def check_launch_arguments(params_file: str, cycles: str, rate_hz: str, cycle_time_s: str,
                            assist_level: str, estimator: str = "ekf",
-                           cadence_schedule: str = "step:1.0,1.25@8s", stride_cv: str = "0.0",
+                           cadence_schedule: str = DEFAULT_CADENCE_SCHEDULE, stride_cv: str = "0.0",
                            min_phase_confidence: str = "0.5") -> dict[str, dict]:
     """:func:`check_configuration` for ``bringup.launch.py``'s arguments (strings, as launch
     hands them over; the launch file calls it before it starts any node). The defaults are

@@ -24,13 +24,15 @@ from typing import Any
 
 import yaml
 
-from ..ros.paths import RUN_GAIT_FILE
+from ..ros.paths import CROUCH_GAIT_FILE
 
 __all__ = ["RunConfig", "CONFIG_FILES", "DEVICE_FILE", "run_custom_data", "load_run_config",
            "bag_custom_data"]
 
-#: custom_data key -> default file in config/ (every recorded run has these three)
-CONFIG_FILES = {"body": "body.yaml", "gait": RUN_GAIT_FILE,
+#: custom_data key -> default file in config/ (every recorded run has these three). The default
+#: is what a bag without them is recomputed with: those bags were recorded before the configs
+#: were, when every run ran the crouch gait (the run default became the upright gait later)
+CONFIG_FILES = {"body": "body.yaml", "gait": CROUCH_GAIT_FILE,
                 "mechanism": "mechanism_paper.yaml"}
 #: the device's default file in config/; its custom_data entry is optional (older bags lack it)
 DEVICE_FILE = "device.yaml"

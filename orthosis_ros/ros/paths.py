@@ -20,13 +20,11 @@ DEFAULT_GAIT_FILE = "gait_upright.yaml"
 #: The paper-contact crouch gait (the default until issue 10 item 6), by name only: the
 #: comparisons with the paper's flat-foot tables run on it.
 CROUCH_GAIT_FILE = "gait_reduced.yaml"
-#: The gait the nodes and ``orthosis bringup`` run unless given one: the crouch gait for now.
-#: On the upright gait the main job (bringup's defaults: the simulated wearer, the EKF, the
-#: 25 % cadence step) de-energises a knee by the driver's torque residual (an actuator fault)
-#: after the cadence step, while its --paper-clock runs have no safety event (README, "The
-#: upright gait"); safety first: the default run stays on the gait that passes until that is
-#: understood. ``--gait config/gait_upright.yaml`` (bringup) or ``gait_file`` runs it.
-RUN_GAIT_FILE = CROUCH_GAIT_FILE
+#: The gait the nodes and ``orthosis bringup`` run unless given one: the upright gait, as
+#: ``analyze``'s (session 10; until then the crouch, while the driver's torque residual tripped
+#: the upright main job falsely at an estimated phase: README, "The upright gait").
+#: ``--gait config/gait_reduced.yaml`` (bringup) or ``gait_file`` runs the crouch.
+RUN_GAIT_FILE = DEFAULT_GAIT_FILE
 _REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
