@@ -248,3 +248,22 @@ def test_a_wearer_ahead_of_the_reference_is_not_judged_across_the_root_switch(mo
     if gait.contact_model == "rollover":
         assert worst[None] > bound, worst
     assert worst[2.5] == -math.inf, worst
+
+
+@pytest.mark.parametrize("lag", [1.5, 2.5, 3.5, -1.5, -2.5, -3.5])
+def test_a_wearer_steadily_off_the_reference_is_judged_within_the_window(model, lag):
+    """The smooth phase error (README, "The smooth phase error"): the wearer a steady ``lag``
+    ticks ahead of the driver's tick (behind, negative), the device at their own phase. With
+    the phase uncertainty ``w`` = ``|lag|`` the phase sensitivity covers every phase within
+    ``w + 1/2`` of the tick, and every judged knee-step reads under 1/3 of the 80 N m bound over
+    the allowances, on both gaits; most knee-steps are still judged (over 90 % of those judged
+    without ``w``). Without it, on the upright gait 2.5 ticks ahead reads over the bound (the
+    false trip of an estimator with a steady 25 ms lag)."""
+    body, gait, table, rows = model
+    bound = GuardConfig().residual_bound_nm
+    covered = _walk(body, gait, rows, table, 1.0, 1.0, None, lag_ticks=lag, w=abs(lag))
+    bare = _walk(body, gait, rows, table, 1.0, 1.0, None, lag_ticks=lag)
+    assert covered.size > 0.9 * bare.size, (covered.size, bare.size)
+    assert covered.max() < bound / 3, covered.max()
+    if gait.contact_model == "rollover" and lag == 2.5:
+        assert bare.max() > bound, bare.max()

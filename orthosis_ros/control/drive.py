@@ -31,7 +31,8 @@ from ..core.time_scaling import knee_torque_core
 from .driver_guard import DriverGuard, GuardConfig, GuardMode
 
 __all__ = ["Measurement", "Drive", "guard_config", "design_limits", "knee_model",
-           "cadence_allowance", "STALE_REASONS", "SENSITIVITY_OFFSETS_TICKS"]
+           "cadence_allowance", "STALE_REASONS", "SENSITIVITY_OFFSETS_TICKS",
+           "SENSITIVITY_STEP_S", "PHASE_UNCERTAINTY_MAX_S"]
 
 _KNEE0, _KNEE1 = (int(i) for i in KNEE_INDEX)
 
@@ -79,15 +80,26 @@ def design_limits(p, motor_speed_limit_rad_s: float) -> DesignLimits:
         speed_source="the motor's pinion speed limit (config/optimizer.yaml)")
 
 
-#: the phases (in ticks of the table, about the tick's own) at which the model's phase
-#: sensitivity is taken (knee_model's notes): eighths of a tick to half a tick either side, and
-#: either side of the tick itself (the Akima acceleration steps at a knot on it)
+#: the phases (in ticks of a 100 Hz table, about the tick's own) at which the model's phase
+#: sensitivity is taken within half a tick (knee_model's notes): eighths of a tick
+#: (:data:`SENSITIVITY_STEP_S`), and either side of the tick itself (the Akima acceleration
+#: steps at a knot on it); a wider phase uncertainty continues the same grid, and every knot of
+#: the gait in the window is sampled either side too
 SENSITIVITY_OFFSETS_TICKS = (-0.5, -0.375, -0.25, -0.125, -1e-6, 1e-6, 0.125, 0.25, 0.375, 0.5)
+#: the largest spacing (s on the table's clock) of the phases the model's phase sensitivity is
+#: sampled at: an eighth of a 100 Hz tick; at other rates the tick's largest unit fraction
+#: within it (half a tick at 500 Hz)
+SENSITIVITY_STEP_S = 1.25e-3
+#: the widest phase uncertainty (s on the table's clock: 15 ticks at 100 Hz, 75 at 500 Hz) the
+#: driver's model judges a knee under (its phase sensitivity is tabulated over it at start-up);
+#: a wider one judges no knee (knee_model's notes)
+PHASE_UNCERTAINTY_MAX_S = 0.15
 
 
 def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
                dynamics: MeasuredKneeDynamics | None = None, *,
-               phase_sensitivity: bool = False):
+               phase_sensitivity: bool = False,
+               max_phase_uncertainty_s: float = PHASE_UNCERTAINTY_MAX_S):
     """The driver's model of the knees for the motion-against-torque check
     (:class:`orthosis_ros.control.driver_guard.TorqueResidual`): ``rows(k, q, qd, time_scale)``
     gives the knees' rows ``A`` (2, 2), ``c`` (2,) of the equations of motion at tick ``k`` of
@@ -109,14 +121,17 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
     ``V`` the rest of the table's: exact where the torque is affine in the rates' products and
     the accelerations, everywhere but where smooth sharing's centre of pressure reaches a
     patch's end) and, with ``phase_sensitivity`` (the driver of a wearer whose phase is
-    estimated), the sensitivity below; without it 0.
+    estimated), the sensitivity below, over the phase uncertainty ``rows(...,
+    phase_uncertainty_ticks=w)`` (at most ``max_phase_uncertainty_s`` on the table's clock,
+    :data:`PHASE_UNCERTAINTY_MAX_S`; beyond it no knee is judged); without it 0.
 
     Notes
     -----
     The phase sensitivity. The rows are taken at the tick's phase ``phi_k`` while the wearer
     is anywhere within half a tick of it (the tick is their phase rounded to the table's
-    grid; the rows of a step are held from its start, as the plant's). For a wearer exactly
-    on the gait at ``phi`` the residual then reads the model alone,
+    grid; the rows of a step are held from its start, as the plant's), and with an estimated
+    phase ``w`` ticks more either side (``phase_uncertainty_ticks``, the estimator's 3 sigma).
+    For a wearer exactly on the gait at ``phi`` the residual then reads the model alone,
 
         e_k(phi) = A(k) q''(phi) + c(k; q(phi), q'(phi)) - tau(phi),
 
@@ -124,15 +139,22 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
     ``benchmarks/residual_phase_sensitivity.py`` tabulates it). Gravity does not scale with
     the cadence, every other term (velocity products, accelerations) goes with ``gamma^2``,
     so ``e_k(phi; gamma) = e_G(phi) + gamma^2 e_V(phi)`` and
-    ``|e_k| <= max |e_G| + gamma^2 max |e_V|`` over the window: that is the sensitivity,
-    per knee, the maxima over :data:`SENSITIVITY_OFFSETS_TICKS` (``e_G`` the model at
-    ``gamma = 0`` against the core's ``G(phi)``, ``e_V`` its change to ``gamma = 1`` against
-    the core's ``tau(phi)``; the gait's states and torques at those phases from the core,
-    :func:`orthosis_ros.core.time_scaling.knee_torque_core`, at start-up). Between the samples
-    the knees' acceleration is linear (Akima pieces), its steps at the knots are sampled
-    either side of the tick (where the design's knots fall); ``test_residual_time_scale``
-    checks the bound at sixteenths. Each tick's maxima are computed the first time the tick
-    is judged with a time scale (twenty evaluations of the rows, ~1-2 ms), then kept.
+    ``|e_k| <= max |e_G| + gamma^2 max |e_V|`` over the window ``|phi - phi_k| <= w + 1/2``
+    ticks: that is the sensitivity, per knee (``e_G`` the model at ``gamma = 0`` against the
+    core's ``G(phi)``, ``e_V`` its change to ``gamma = 1`` against the core's ``tau(phi)``; the
+    gait's states and torques from the core,
+    :func:`orthosis_ros.core.time_scaling.knee_torque_core`). The maxima are sampled every
+    :data:`SENSITIVITY_STEP_S` (eighths of a tick at 100 Hz: :data:`SENSITIVITY_OFFSETS_TICKS`
+    within the half tick) and either side of every tick and every knot of the gait (the Akima
+    acceleration steps there; between them it is linear); ``test_residual_time_scale`` and
+    ``test_residual_phase_window`` check the bound at sixteenths of a tick. It is all
+    tabulated at start-up (:func:`_phase_table`: per tick, the running maxima over the
+    window's half-width in steps, up to ``max_phase_uncertainty_s``, vectorised over the
+    window's knee states by :meth:`~orthosis_ros.core.knee_dynamics.MeasuredKneeDynamics.
+    knee_rows_many`; ~0.5 s at 100 Hz, a few at 500 Hz), so a tick is a look-up of its row at
+    the window ``w + 1/2`` rounded up to a step. A phase uncertainty over
+    ``max_phase_uncertainty_s`` judges no knee (the strict side against a false trip: the
+    check is blind there, and the window would widen the bound past use anyway).
 
     The bound assumes the rows' form is the tick's over the window. Where the judged rows
     change between neighbouring ticks (a contact switch; with rollover the front toe taking
@@ -148,9 +170,9 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
     over every tick within ``ceil(w + 1/2)`` of it (w = 0 or None: the neighbours, as above).
     On the upright gait the EKF's phase error reached 3.5 ticks in the cycle after a 15 %
     cadence step (its sigma there 4 ticks); read through the rear-rooted rows, the front-rooted
-    wearer gave -371 N m two ticks before the root switch, and a false trip. Only the form is
-    widened so: the phase sensitivity stays the half tick's (the bound absorbs the rest of a
-    smooth phase error: README, "The change of the judged rows").
+    wearer gave -371 N m two ticks before the root switch, and a false trip. The window of the
+    phase sensitivity is the same ``w + 1/2`` (above), so within it the form holds and the
+    sensitivity bounds a wearer on the gait anywhere in it (README, "The smooth phase error").
 
     The cadence's uncertainty (``rows(k, q, qd, gamma, u)``: a sixth value, (2,) N m). The
     estimate's ``gamma`` lags the wearer's ``gamma_t`` after a change of pace. For a wearer on
@@ -200,9 +222,19 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
     reach = _constant_reach(judged)  # ticks each side over which a tick's judged rows hold
     zero = np.zeros(2)
     still: dict[int, tuple[float, float]] = {}  # tick -> the model's torque in its pose, still
-    sens: dict[int, tuple[float, ...]] = {}  # tick -> (e_G right, left, e_V right, left)
     cad: dict[int, tuple] = {}  # tick -> ((alpha right, left), (beta1 right, left)) N m
-    window = _sensitivity_window(body, gait, n) if phase_sensitivity else None
+    table_rate = float(table.rate_hz)
+    cap_s = float(max_phase_uncertainty_s)
+    if not (math.isfinite(cap_s) and 0.0 <= cap_s <= 0.5 * table.t_s.size / table_rate):
+        raise ValueError(f"max_phase_uncertainty_s must be finite, >= 0 and at most half the "
+                         f"cycle ({0.5 * table.t_s.size / table_rate:g} s), got "
+                         f"{max_phase_uncertainty_s!r}")
+    w_max = cap_s * table_rate  # ticks
+    # the sensitivity's sampling step, a unit fraction of a tick (1/8 at 100 Hz)
+    step = 1.0 / max(1, math.ceil(1.0 / (SENSITIVITY_STEP_S * table_rate) - 1e-9))
+    window = (_phase_table(dyn, body, gait, n, judged, reach, w_max, step)
+              if phase_sensitivity else None)
+    sens_rows, sens_start = window if window is not None else (None, None)
 
     def gravity(k: int) -> tuple[float, float]:
         g = still.get(k)
@@ -210,20 +242,6 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
             g = still[k] = tuple(dyn.knee_torque(k, table.q[k, KNEE_INDEX], zero,
                                                  time_scale=0.0).tolist())
         return g
-
-    def phase_terms(k: int) -> tuple[float, ...]:
-        out = sens.get(k)
-        if out is None:
-            q, qd, qdd, grav, tau = (x[k] for x in window)
-            e_g, e_v = np.zeros(2), np.zeros(2)
-            for i in range(q.shape[0]):
-                c0 = dyn.knee_rows(k, q[i], zero, time_scale=0.0)[1]
-                g0 = c0 - grav[i]
-                A1, c1 = dyn.knee_rows(k, q[i], qd[i])
-                e_g = np.maximum(e_g, np.abs(g0))
-                e_v = np.maximum(e_v, np.abs(A1 @ qdd[i] + c1 - tau[i] - g0))
-            out = sens[k] = (*e_g.tolist(), *e_v.tolist())
-        return out
 
     def cadence_terms(k: int) -> tuple:
         # the residual's reading for a wearer on the gait at gamma_t, rows at gamma:
@@ -262,14 +280,20 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
         w = 0.0
         if phase_uncertainty_ticks is not None and math.isfinite(phase_uncertainty_ticks):
             w = max(0.0, float(phase_uncertainty_ticks))
-        if not any(judged[k]) or reach[k] < max(1, math.ceil(w + 0.5)):
+        if not any(judged[k]) or reach[k] < max(1, math.ceil(w + 0.5)) or w > w_max:
+            # next to a change of the judged rows, or a phase too uncertain for the table
             return (A, c, none, req, (0.0, 0.0), *extra)
         if u > 0:
             extra = (cadence_allowance(gamma, u, *cadence_terms(k)),)
-        eg0, eg1, ev0, ev1 = phase_terms(k)
+        # the model's largest error over the window, its half-width rounded up to a step
+        # (the reach above keeps it within the tick's own bins)
+        eg0, eg1, ev0, ev1 = sens_rows[sens_start[k] + math.ceil((w + 0.5) / step - 1e-9)
+                                       ].tolist()
         # at an uncertain cadence, the phase sensitivity at the fastest the wearer may walk
         s2 = (gamma + u) ** 2
         return (A, c, judged[k], req, (eg0 + s2 * ev0, eg1 + s2 * ev1), *extra)
+    rows.max_phase_uncertainty_ticks = w_max if phase_sensitivity else None
+    rows.phase_table_nbytes = 0 if window is None else sens_rows.nbytes
     return rows
 
 
@@ -313,21 +337,74 @@ def cadence_allowance(gamma: float, uncertainty: float, alpha, beta1) -> tuple[f
     return out[0], out[1]
 
 
-def _sensitivity_window(body: BodyModel, gait: GaitSpec, n: int) -> tuple:
-    """The gait about each of the ``n`` ticks at :data:`SENSITIVITY_OFFSETS_TICKS`, by the core
-    (vectorised, at start-up): knee angles, rates and accelerations at the nominal cadence,
-    the torque held still ``G`` and the required torque, each (n, offsets, 2)."""
-    offsets = np.asarray(SENSITIVITY_OFFSETS_TICKS)
-    phase = np.mod((np.arange(n)[:, None] + offsets[None, :]) / n, 1.0).ravel()
+def _gait_phases(gait: GaitSpec, n: int, step: float) -> NDArray:
+    """The phases (ticks of an ``n``-tick table, in ``[0, n)``, sorted) the model's phase
+    sensitivity is sampled at: every ``step`` (a unit fraction of a tick: every tick among
+    them), and either side (1e-6 tick) of every knot of the gait (the left leg's half a cycle
+    later when it mirrors the right) and contact event: the Akima accelerations step there."""
+    per = round(1.0 / step)
+    grid = np.arange(n * per) / per
+    knots = np.asarray(gait.knot_time_s, dtype=float) / gait.cycle_time_s
+    if gait.left is None:
+        knots = np.concatenate((knots, knots + 0.5))
+    events = np.asarray(list((gait.events or {}).values()), dtype=float)
+    edges = np.mod(np.concatenate((knots, events)), 1.0) * n
+    eps = 1e-6
+    phases = np.concatenate((grid, edges - eps, edges + eps))
+    return np.unique(np.mod(phases, n))
+
+
+def _gait_states(body: BodyModel, gait: GaitSpec, phase: NDArray) -> tuple:
+    """The gait at ``phase`` (cycles), by the core (vectorised, at start-up): knee angles,
+    rates and accelerations at the nominal cadence, the torque held still ``G`` and the
+    required torque, each (len(phase), 2)."""
     rate = 1.0 / gait.cycle_time_s
     g = gait_samples(body, gait.with_cycle_time(1.0), phase)
-    shape = (n, offsets.size, 2)
-    q = g.q[:, KNEE_INDEX].reshape(shape)
-    qd = (g.qd[:, KNEE_INDEX] * rate).reshape(shape)
-    qdd = (g.qdd[:, KNEE_INDEX] * rate * rate).reshape(shape)
-    grav = knee_torque_core(body, gait, phase, 0.0).reshape(shape)
-    tau = knee_torque_core(body, gait, phase, rate).reshape(shape)
-    return q, qd, qdd, grav, tau
+    return (g.q[:, KNEE_INDEX], g.qd[:, KNEE_INDEX] * rate, g.qdd[:, KNEE_INDEX] * rate * rate,
+            knee_torque_core(body, gait, phase, 0.0), knee_torque_core(body, gait, phase, rate))
+
+
+def _phase_table(dyn: MeasuredKneeDynamics, body: BodyModel, gait: GaitSpec, n: int,
+                 judged: list, reach: list[int], w_max_ticks: float, step: float
+                 ) -> tuple[NDArray, list[int]]:
+    """The model's phase sensitivity per tick and window (:func:`knee_model`'s notes), at
+    start-up: rows (m, 4) of ``max |e_G|`` right, left and ``max |e_V|`` right, left (N m)
+    over the wearer's phases within ``b * step`` ticks of the tick, and each tick's first row
+    (its bin ``b`` = 0; -1 for a tick that judges no knee). A tick has the bins up to
+    ``(w_max_ticks + 1/2) / step`` or, where the judged rows change closer than that, to the
+    ``reach`` over which they hold (the tick judges none with a wider window)."""
+    nb = math.ceil((w_max_ticks + 0.5) / step - 1e-9) + 1
+    parts, start, used = [], [-1] * n, 0
+    phases = _gait_phases(gait, n, step)  # ticks
+    q, qd, qdd, grav, tau = _gait_states(body, gait, phases / n)
+    size = phases.size
+    ext = np.concatenate((phases - n, phases, phases + n))  # cyclic
+    zero = None
+    for k in range(n):
+        if not any(judged[k]) or reach[k] < 1:
+            continue
+        # the widest window the tick ever judges with: the judged rows hold over it
+        top = min(nb - 1, math.ceil(min(w_max_ticks + 0.5, reach[k]) / step - 1e-9))
+        # the closed window |phi - phi_k| <= top * step: at its edge the phase itself, and the
+        # inner side of a knot or tick there, not the outer (past a change of the judged rows
+        # at the edge, the other form)
+        half = top * step + 1e-9
+        lo = np.searchsorted(ext, k - half, side="left")
+        hi = np.searchsorted(ext, k + half, side="right")
+        i = np.arange(lo, hi) % size
+        off = np.abs(ext[lo:hi] - k)
+        bins = np.clip(np.ceil(off / step - 1e-7).astype(int), 0, top)
+        if zero is None or zero.shape[0] != i.size:
+            zero = np.zeros((i.size, 2))
+        c0 = dyn.knee_rows_many(k, q[i], zero, time_scale=0.0)[1]
+        A1, c1 = dyn.knee_rows_many(k, q[i], qd[i])
+        g0 = c0 - grav[i]
+        e_v = np.einsum("mij,mj->mi", A1, qdd[i]) + c1 - tau[i] - g0
+        acc = np.zeros((top + 1, 4))
+        np.maximum.at(acc, bins, np.abs(np.hstack((g0, e_v))))
+        parts.append(np.maximum.accumulate(acc, axis=0))
+        start[k], used = used, used + top + 1
+    return (np.concatenate(parts) if parts else np.zeros((0, 4))), start
 
 
 class Measurement(NamedTuple):
