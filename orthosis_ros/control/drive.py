@@ -258,6 +258,14 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
             out = cad[k] = (tuple(alpha.tolist()), tuple(beta1.tolist()))
         return out
 
+    if window is not None:
+        # the driver of an estimated phase: every tick's still torque and cadence terms now,
+        # not lazily in the tick that first needs them (~0.1-0.3 ms each)
+        for k in range(n):
+            gravity(k)
+            if any(judged[k]):
+                cadence_terms(k)
+
     def rows(k: int, q, qd, time_scale: float | None = None,
              uncertainty: float | None = None, *, phase_uncertainty_ticks: float | None = None):
         if time_scale is None:  # the table's clock: no phase sensitivity to give
