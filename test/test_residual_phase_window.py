@@ -16,14 +16,18 @@ import math
 import numpy as np
 import pytest
 
-from orthosis_ros.control.drive import PHASE_UNCERTAINTY_MAX_S
+from orthosis_ros.control.drive import PHASE_UNCERTAINTY_MAX_S, knee_model
 from orthosis_ros.core.analysis import gait_samples
-from orthosis_ros.core.reference import KNEE_INDEX
+from orthosis_ros.core.body import load_body
+from orthosis_ros.core.device import dressed_body, load_device_option
+from orthosis_ros.core.fourbar import load_mechanism
+from orthosis_ros.core.gait import load_gait
+from orthosis_ros.core.reference import KNEE_INDEX, reference_table
 from orthosis_ros.core.time_scaling import knee_torque_core
 from orthosis_ros.sim.plant import KneePlant
 
 # the simulated driver's model on each gait at 100 Hz, as test_residual_time_scale builds it
-from test_residual_time_scale import model  # noqa: E402,F401  (the fixture)
+from test_residual_time_scale import CONFIG, GAITS, model  # noqa: E402,F401  (the fixture)
 
 
 def test_the_batched_rows_are_the_one_state_rows(model):
@@ -50,15 +54,17 @@ def test_the_batched_rows_are_the_one_state_rows(model):
     assert len(kinds) >= 4, kinds
 
 
-def _dense(body, gait, n, half_ticks, gamma):
-    """The time-scaled gait's knee states and required torque at sixteenths of a tick about
-    every tick, to ``half_ticks`` either side, from the core: offsets (m,) and each
-    (n, m, 2)."""
-    offsets = np.arange(-round(16 * half_ticks), round(16 * half_ticks) + 1) / 16
-    phase = np.mod((np.arange(n)[:, None] + offsets[None, :]) / n, 1.0).ravel()
+def _dense(body, gait, n, half_ticks, gamma, ticks=None, per_tick: int = 16):
+    """The time-scaled gait's knee states and required torque at ``1 / per_tick`` of a tick
+    about each of ``ticks`` (all n: None), to ``half_ticks`` either side, from the core:
+    offsets (m,) and each (len(ticks), m, 2)."""
+    ticks = np.arange(n) if ticks is None else np.asarray(ticks)
+    offsets = (np.arange(-round(per_tick * half_ticks), round(per_tick * half_ticks) + 1)
+               / per_tick)
+    phase = np.mod((ticks[:, None] + offsets[None, :]) / n, 1.0).ravel()
     r = gamma / gait.cycle_time_s
     g = gait_samples(body, gait.with_cycle_time(1.0), phase)
-    shape = (n, offsets.size, 2)
+    shape = (ticks.size, offsets.size, 2)
     q = g.q[:, KNEE_INDEX].reshape(shape)
     qd = (g.qd[:, KNEE_INDEX] * r).reshape(shape)
     qdd = (g.qdd[:, KNEE_INDEX] * r * r).reshape(shape)
@@ -130,3 +136,41 @@ def test_the_sensitivity_grows_with_the_window_and_stops_at_the_cap(model):
         over = rows(*args, phase_uncertainty_ticks=cap + 0.01)
         assert tuple(over[2]) == (False, False) and over[4] == (0.0, 0.0)
     assert at_cap > n // 10
+
+
+@pytest.mark.parametrize("gait_file", GAITS)
+def test_the_sensitivity_bounds_the_model_at_500_hz(gait_file):
+    """The same at 500 Hz, where the table samples every half tick (1 ms) and the knots' two
+    sides must be sampled further out than the gait's own snapping of a time to a knot (1e-9
+    of the cycle): ``w`` = 12.5 ticks (25 ms, the 100 Hz case's 2.5), every 29th tick, the
+    reading at eighths of a tick (0.25 ms), to 1e-6 of the largest torque; not vacuous, 60 %.
+    (With the knots' sides at 1e-6 tick, inside the snapping, the upright gait's reading was
+    3.2 N m over on these ticks.)"""
+    mech = load_mechanism(CONFIG / "mechanism_paper.yaml")
+    body = dressed_body(load_body(CONFIG / "body.yaml"),
+                        load_device_option(CONFIG / "device.yaml"), mech)
+    gait = load_gait(CONFIG / gait_file)
+    table = reference_table(body, gait, mech, 500.0)
+    rows = knee_model(body, gait, table, KneePlant(body, gait, table).knee_dynamics,
+                      phase_sensitivity=True)
+    n, K, w, gamma = table.t_s.size, KNEE_INDEX, 12.5, 1.0
+    ticks = np.arange(0, n, 29)
+    offsets, q, qd, qdd, tau = _dense(body, gait, n, w + 0.5, gamma, ticks, per_tick=8)
+    scale = np.abs(tau).max()
+    excess, ratio, judged_ticks = -math.inf, 0.0, 0
+    for a, k in enumerate(ticks.tolist()):
+        out = rows(k, table.q[k, K], table.qd[k, K], gamma, phase_uncertainty_ticks=w)
+        judged, sens = out[2], out[4]
+        if not any(judged):
+            continue
+        judged_ticks += 1
+        for i in range(offsets.size):
+            A, c = rows(k, q[a, i], qd[a, i], gamma)[:2]
+            e = np.abs(np.asarray(A) @ qdd[a, i] + np.asarray(c) - tau[a, i])
+            for s in (0, 1):
+                if judged[s]:
+                    excess = max(excess, e[s] - sens[s])
+                    ratio = max(ratio, e[s] / max(sens[s], 1e-9))
+    assert judged_ticks > ticks.size // 2
+    assert excess <= 1e-6 * scale, excess
+    assert ratio >= 0.6, ratio

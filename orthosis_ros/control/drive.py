@@ -82,10 +82,11 @@ def design_limits(p, motor_speed_limit_rad_s: float) -> DesignLimits:
 
 #: the phases (in ticks of a 100 Hz table, about the tick's own) at which the model's phase
 #: sensitivity is taken within half a tick (knee_model's notes): eighths of a tick
-#: (:data:`SENSITIVITY_STEP_S`), and either side of the tick itself (the Akima acceleration
-#: steps at a knot on it); a wider phase uncertainty continues the same grid, and every knot of
-#: the gait in the window is sampled either side too
-SENSITIVITY_OFFSETS_TICKS = (-0.5, -0.375, -0.25, -0.125, -1e-6, 1e-6, 0.125, 0.25, 0.375, 0.5)
+#: (:data:`SENSITIVITY_STEP_S`), the tick itself and, where a knot of the gait falls on it,
+#: either side of it (1e-8 of the cycle: the Akima acceleration steps at a knot); a wider phase
+#: uncertainty continues the same grid, and every knot in the window is sampled either side
+SENSITIVITY_OFFSETS_TICKS = (-0.5, -0.375, -0.25, -0.125, -8e-6, 0.0, 8e-6, 0.125, 0.25, 0.375,
+                             0.5)
 #: the largest spacing (s on the table's clock) of the phases the model's phase sensitivity is
 #: sampled at: an eighth of a 100 Hz tick; at other rates the tick's largest unit fraction
 #: within it (half a tick at 500 Hz)
@@ -345,11 +346,18 @@ def cadence_allowance(gamma: float, uncertainty: float, alpha, beta1) -> tuple[f
     return out[0], out[1]
 
 
+#: how far either side of a knot (cycles) its two sides are sampled: ten times the gait's own
+#: snapping of a time to a knot (1e-9 of the cycle, ``core.gait``; 1e-6 of a tick, as before,
+#: is within it at 500 Hz, where the sample before a knot read the piece after it)
+_EDGE_CYCLES = 1e-8
+
+
 def _gait_phases(gait: GaitSpec, n: int, step: float) -> NDArray:
     """The phases (ticks of an ``n``-tick table, in ``[0, n)``, sorted) the model's phase
     sensitivity is sampled at: every ``step`` (a unit fraction of a tick: every tick among
-    them), and either side (1e-6 tick) of every knot of the gait (the left leg's half a cycle
-    later when it mirrors the right) and contact event: the Akima accelerations step there."""
+    them), and either side (:data:`_EDGE_CYCLES`) of every knot of the gait (the left leg's
+    half a cycle later when it mirrors the right) and contact event: the Akima accelerations
+    step there."""
     per = round(1.0 / step)
     grid = np.arange(n * per) / per
     knots = np.asarray(gait.knot_time_s, dtype=float) / gait.cycle_time_s
@@ -357,7 +365,7 @@ def _gait_phases(gait: GaitSpec, n: int, step: float) -> NDArray:
         knots = np.concatenate((knots, knots + 0.5))
     events = np.asarray(list((gait.events or {}).values()), dtype=float)
     edges = np.mod(np.concatenate((knots, events)), 1.0) * n
-    eps = 1e-6
+    eps = _EDGE_CYCLES * n
     phases = np.concatenate((grid, edges - eps, edges + eps))
     return np.unique(np.mod(phases, n))
 
