@@ -148,12 +148,13 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
     :data:`SENSITIVITY_STEP_S` (eighths of a tick at 100 Hz: :data:`SENSITIVITY_OFFSETS_TICKS`
     within the half tick) and either side of every tick and every knot of the gait (the Akima
     acceleration steps there; between them it is linear); ``test_residual_time_scale`` and
-    ``test_residual_phase_window`` check the bound at sixteenths of a tick. It is all
-    tabulated at start-up (:func:`_phase_table`: per tick, the running maxima over the
-    window's half-width in steps, up to ``max_phase_uncertainty_s``, vectorised over the
-    window's knee states by :meth:`~orthosis_ros.core.knee_dynamics.MeasuredKneeDynamics.
-    knee_rows_many`; ~0.5 s at 100 Hz, a few at 500 Hz), so a tick is a look-up of its row at
-    the window ``w + 1/2`` rounded up to a step. A phase uncertainty over
+    ``test_residual_phase_window`` check the bound at sixteenths of a tick (at 500 Hz at
+    eighths). It is all tabulated at start-up (:func:`_phase_table`: per tick, the running
+    maxima over the window's half-width in steps, up to ``max_phase_uncertainty_s``,
+    vectorised over the window's knee states by
+    :meth:`~orthosis_ros.core.knee_dynamics.MeasuredKneeDynamics.knee_rows_many`; 0.6-1 s at
+    100 Hz, 3-5 s at 500 Hz), so a tick is a look-up of its row at the window ``w + 1/2``
+    rounded up to a step. A phase uncertainty over
     ``max_phase_uncertainty_s`` judges no knee (the strict side against a false trip: the
     check is blind there, and the window would widen the bound past use anyway).
 
