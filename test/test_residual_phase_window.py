@@ -112,7 +112,9 @@ def test_the_sensitivity_grows_with_the_window_and_stops_at_the_cap(model):
     """The sensitivity never shrinks as the phase uncertainty grows (a wider window holds the
     narrower), it is the half tick's at ``w`` = 0 and None, and a phase uncertainty over the
     cap (``PHASE_UNCERTAINTY_MAX_S``, 15 ticks at 100 Hz) judges no knee at any tick, while at
-    the cap itself a tick far from any change of the judged rows still judges."""
+    the cap itself a tick far from any change of the judged rows still judges (an infinite
+    uncertainty is over it; NaN is none given). A cap that is not finite, negative or over
+    half the cycle is refused by name."""
     body, gait, table, rows = model
     n = table.t_s.size
     K = KNEE_INDEX
@@ -133,9 +135,14 @@ def test_the_sensitivity_grows_with_the_window_and_stops_at_the_cap(model):
                 assert all(a >= b for a, b in zip(out[4], prev)), (k, w)
             prev = out[4]
             at_cap += w == cap
-        over = rows(*args, phase_uncertainty_ticks=cap + 0.01)
-        assert tuple(over[2]) == (False, False) and over[4] == (0.0, 0.0)
+        for over_cap in (cap + 0.01, math.inf):
+            over = rows(*args, phase_uncertainty_ticks=over_cap)
+            assert tuple(over[2]) == (False, False) and over[4] == (0.0, 0.0)
+        assert rows(*args, phase_uncertainty_ticks=math.nan)[4] == base[4]  # none given
     assert at_cap > n // 10
+    for bad in (-0.1, math.nan, math.inf, 5.0):  # 5 s: over half the 8 s cycle
+        with pytest.raises(ValueError, match="max_phase_uncertainty_s"):
+            knee_model(body, gait, table, phase_sensitivity=True, max_phase_uncertainty_s=bad)
 
 
 @pytest.mark.parametrize("gait_file", GAITS)

@@ -287,10 +287,10 @@ def knee_model(body: BodyModel, gait: GaitSpec, table: ReferenceTable,
             if u > 0 and any(judged[k]):
                 extra = (cadence_allowance(gamma, u, *cadence_terms(k)),)
             return (A, c, judged[k], req, (0.0, 0.0), *extra)
-        w = 0.0
-        if phase_uncertainty_ticks is not None and math.isfinite(phase_uncertainty_ticks):
+        w = 0.0  # None or NaN: none given, the half tick; inf: over the cap
+        if phase_uncertainty_ticks is not None and not math.isnan(phase_uncertainty_ticks):
             w = max(0.0, float(phase_uncertainty_ticks))
-        if not any(judged[k]) or reach[k] < max(1, math.ceil(w + 0.5)) or w > w_max:
+        if w > w_max or not any(judged[k]) or reach[k] < max(1, math.ceil(w + 0.5)):
             # next to a change of the judged rows, or a phase too uncertain for the table
             return (A, c, none, req, (0.0, 0.0), *extra)
         if u > 0:
