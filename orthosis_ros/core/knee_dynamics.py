@@ -16,6 +16,7 @@ from .analysis import gait_samples
 from .dynamics import centres_of_pressure, default_patches, inverse_dynamics, segment_inertia
 from .gait import GaitSamples, GaitSpec
 from .kinematics import build_chain, forward_kinematics
+from .knee_batch import BatchedKneeRows
 from .reference import KNEE_INDEX, KNEES, ReferenceTable
 
 __all__ = ["core_knee_torque", "MeasuredKneeDynamics"]
@@ -52,7 +53,7 @@ def core_knee_torque(body: BodyModel, gait: GaitSpec, t_s: float,
     return q[0], qd[0], g.qdd[0], dyn.torque_nm[0, KNEE_INDEX]
 
 
-class MeasuredKneeDynamics:
+class MeasuredKneeDynamics(BatchedKneeRows):
     """Knee torques of the core at a measured knee state, one tick at a time.
 
     The state is the reference row of tick ``k`` with both knees' angle and rate replaced by the
