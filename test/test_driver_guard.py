@@ -227,3 +227,32 @@ def test_a_passing_monitor_stop_holds_without_latching():
     g.heartbeat(0.03, 4, 2, ("phase_unconfident", "stale_input"))
     g.step(0.03, Q, QD, RATIO, False)
     assert "monitor_stop" in g.latched
+
+
+def test_a_warning_beside_a_passing_stop_latches_nothing():
+    """The monitor's warnings (its WARN-level conditions, control.safety.CONDITION_LEVEL: the
+    DBM in its warning band) never stop by themselves: beside phase_unconfident the stop still
+    passes (a hold, no latch, assist at the next OK heartbeat), and beside the driver's own
+    latch it latches nothing new. On the upright gait the wearer's DBM, unassisted while the
+    EKF waited for the first heel strike, was in the warning band (26 mm) and the driver
+    latched monitor_stop for the rest of the run. A stop with warnings only is latched."""
+    from orthosis_ros.control.driver_guard import MONITOR_WARN_REASONS
+    from orthosis_ros.control.safety import CONDITION_LEVEL, SafetyLevel
+
+    assert MONITOR_WARN_REASONS == {c for c, lv in CONDITION_LEVEL.items()
+                                    if lv == SafetyLevel.WARN}
+    g = armed()
+    g.command(0.0, (50.0, 50.0))
+    g.heartbeat(0.01, 2, 2, ("dbm_warn", "phase_unconfident"))
+    assert g.step(0.01, Q, QD, RATIO, False).mode == GuardMode.HOLD and not g.latched
+    g.command(0.02, (50.0, 50.0))
+    g.heartbeat(0.02, 3, 1, ("dbm_warn",))  # the warning alone: assist
+    out = g.step(0.02, Q, QD, RATIO, False)
+    assert out.mode == GuardMode.ASSIST and out.knee_torque_nm == pytest.approx((50.0, 50.0))
+    g.heartbeat(0.03, 4, 2, ("dbm_warn",))  # a stop with nothing but a warning: strict
+    g.step(0.03, Q, QD, RATIO, False)
+    assert "monitor_stop" in g.latched
+    g = armed()
+    g.heartbeat(0.01, 2, 2, ("dbm_warn", "dbm_below_margin", "phase_unconfident"))
+    g.step(0.01, Q, QD, RATIO, False)
+    assert "monitor_stop" in g.latched  # a real stop beside them latches as before

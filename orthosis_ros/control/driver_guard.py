@@ -34,8 +34,7 @@ reads a clock). What it enforces:
     ``RELEASED`` (zero torque);
   - faults of the actuator itself (over-current, encoder non-finite or stuck, measured motion
     inconsistent with the applied torque, winding over-temperature, the monitor's DE_ENERGISE
-    for such a reason), or a hold that is
-    impossible (no valid angle to hold): ``OFF`` at once (zero torque);
+    for such a reason), or a hold that is impossible (no valid angle): ``OFF`` at once;
   - the end of the gait (:meth:`finish`) is a state, not a fault: the same hold and ramp to
     zero torque, nothing latched.
 
@@ -47,9 +46,8 @@ reads a clock). What it enforces:
   transmission whose torque does not reach the knee). The wearer's own muscle torque is in
   ``r`` too: the bound is set above what normal walking gives (the README's measurement), and
   the check is armed only once the guard has assisted for ``residual_settle_s`` running (in
-  a hold the wearer's torque against it, on a limp knee the wearer's whole load, and for
-  seconds after either their torque pulling the knee back onto their path, are not bounded by
-  that measurement).
+  a hold the wearer's torque against it, on a limp knee their whole load, and for seconds
+  after either their pull back onto their path, are not bounded by that measurement).
 
 Before its first valid heartbeat the guard applies nothing (``STANDBY``).
 """
@@ -66,9 +64,8 @@ from .speed_limit import derate, step_text
 from .torque_residual import TorqueResidual
 
 __all__ = ["GuardMode", "GuardConfig", "GuardOutput", "DriverGuard", "TorqueResidual",
-           "ACTUATOR_FAULTS",
-           "MONITOR_ACTUATOR_REASONS", "stale_limit_s", "LEVEL_OK", "LEVEL_WARN",
-           "LEVEL_STOP_ASSIST", "LEVEL_DE_ENERGISE"]
+           "ACTUATOR_FAULTS", "MONITOR_ACTUATOR_REASONS", "MONITOR_WARN_REASONS", "stale_limit_s",
+           "LEVEL_OK", "LEVEL_WARN", "LEVEL_STOP_ASSIST", "LEVEL_DE_ENERGISE"]
 
 # the monitor's levels (orthosis_ros.control.safety.SafetyLevel), as the heartbeat carries them
 LEVEL_OK, LEVEL_WARN, LEVEL_STOP_ASSIST, LEVEL_DE_ENERGISE = 0, 1, 2, 3
@@ -87,15 +84,18 @@ class GuardMode(IntEnum):
 #: the guard's own faults that de-energise at once (the actuator itself)
 ACTUATOR_FAULTS = frozenset({"over_current", "encoder_non_finite", "encoder_stuck",
                              "over_temperature", "torque_residual"})
-#: monitor reasons that mean the actuator (or its sensing) is faulty: DE_ENERGISE at once
 #: monitor stops that hold only while their condition does (control.safety.UNLATCHED): the
 #: driver holds the knee then and assists again when they clear, latching nothing
 MONITOR_PASSING_REASONS = frozenset({"phase_unconfident"})
+#: monitor reasons that mean the actuator (or its sensing) is faulty: DE_ENERGISE at once
 MONITOR_ACTUATOR_REASONS = frozenset({"over_current", "non_finite", "over_speed",
                                       "encoder_stuck", "applied_over_torque"})
 #: a heartbeat's reasons that latch nothing new: the monitor stops only for this driver
 _OWN_REASONS = frozenset({"driver_latched", "awaiting_driver"})
-_PASSING_OR_OWN = MONITOR_PASSING_REASONS | _OWN_REASONS
+#: the monitor's warnings (control.safety's WARN-level conditions) never stop by themselves:
+#: beside a passing stop, or the driver's own latch, they latch nothing
+MONITOR_WARN_REASONS = frozenset({"dbm_warn"})
+_PASSING_OR_OWN = MONITOR_PASSING_REASONS | _OWN_REASONS | MONITOR_WARN_REASONS
 
 
 def stale_limit_s(rate_hz: float, periods: int = 15, floor_s: float = 0.02) -> float:
@@ -305,9 +305,9 @@ class DriverGuard:
         self.last_heartbeat_s = now_s
         self.monitor_level = int(level)
         if reasons:
-            # the monitor's stop only because this driver is latched: nothing new to latch
+            # a stop only for this driver's latch: nothing new (one with warnings only: latched)
             rs = set(reasons)
-            own = rs <= _OWN_REASONS
+            own = bool(rs - MONITOR_WARN_REASONS) and rs - MONITOR_WARN_REASONS <= _OWN_REASONS
             passing = (level == LEVEL_STOP_ASSIST and bool(MONITOR_PASSING_REASONS & rs)
                        and rs <= _PASSING_OR_OWN)
         else:  # the heartbeat of every clean evaluation: the same result, no sets built
