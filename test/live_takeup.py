@@ -135,7 +135,9 @@ def run(tmp: Path, rate_hz: float, mode: str = "multi", cycles: int = 2,
                  "orthosis_ros.commands.cli", "optimize", "--out", str(out), "--no-progress",
                  # the take-up, not the design, is under test: a small budget's design
                  # that fails its fine-grid check is published all the same
-                 "--publish", "--publish-failing", "--publish-hold", "60", *optimize],
+                 "--publish", "--publish-failing", "--publish-hold", "60",
+                 # sized on the gait the bringup runs, as a user sizes one for their controller
+                 "--gait", str(REPO / "config/gait_reduced.yaml"), *optimize],
                 cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                 start_new_session=True)
         for mapping in designs or []:

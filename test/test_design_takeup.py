@@ -28,7 +28,6 @@ from numpy.testing import assert_allclose
 
 from orthosis_ros.ros import takeup_worker
 from orthosis_ros.ros.takeup import DesignTakeUp
-from orthosis_ros.ros.paths import RUN_GAIT_FILE
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -495,20 +494,25 @@ def test_the_phase_estimate_controller_takes_up_a_design_off_the_control_thread(
 
     from orthosis_ros.control.phase_assist import TimeScaledAssist
     from orthosis_ros.core import fourbar as fb
-    from orthosis_ros.core.gait import evaluate_gait, load_gait
+    from orthosis_ros.core.analysis import gait_samples
+    from orthosis_ros.core.gait import load_gait
     from orthosis_ros.core.kinematics import JOINTS
     from orthosis_ros.nodes.dynamics_node import OUTPUT_LABELS, DynamicsNode
     from orthosis_ros.ros.cdr import serialize_cdr
     from orthosis_ros.ros.msg_conv import reference_msg
 
     rate_hz = 100.0
+    # the crouch gait by name: its over-limit design below (half the gear ratio) is over the
+    # driver's pinion cap on it (32 N m), not on the upright run gait (13.5 N m)
+    crouch = REPO / "config/gait_reduced.yaml"
     node = DynamicsNode(parameter_overrides=[Parameter("rate_hz", value=rate_hz),
-                                             Parameter("phase_source", value="estimate")])
+                                             Parameter("phase_source", value="estimate"),
+                                             Parameter("gait_file", value=str(crouch))])
     published = []
     node.pub_out.publish = published.append
     try:
         assert node.phase_ctl is not None and node.takeup.worker == "process"
-        gait = load_gait(REPO / "config" / RUN_GAIT_FILE)  # the node's default gait
+        gait = load_gait(crouch)
         mapping = yaml.safe_load((REPO / "config/mechanism_paper.yaml").read_text())
         mapping["mounting_angle_deg"] = 37.0
         new = fb.from_mapping(mapping)

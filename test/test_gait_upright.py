@@ -187,6 +187,8 @@ def test_it_is_the_default_and_the_crouch_gait_is_one_by_name(tmp_path, capsys):
     assert Path(bringup_config.config_files(params, bringup_config.overrides(ns))["gait"]
                 ).name == RUN_GAIT_FILE
     assert load_run_config(None).texts["gait"] == (CONFIG / CROUCH_GAIT_FILE).read_text()
+    from orthosis_ros.recording.run_config import CONFIG_FILES  # what a run records
+    assert CONFIG_FILES["gait"] == RUN_GAIT_FILE
     upright = str(CONFIG / DEFAULT_GAIT_FILE)
     for mode in ("single", "loop"):
         ns = bringup.build_parser().parse_args(["--gait", upright, "--mode", mode,

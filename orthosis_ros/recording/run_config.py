@@ -24,16 +24,17 @@ from typing import Any
 
 import yaml
 
-from ..ros.paths import CROUCH_GAIT_FILE
+from ..ros.paths import CROUCH_GAIT_FILE, RUN_GAIT_FILE
 
 __all__ = ["RunConfig", "CONFIG_FILES", "DEVICE_FILE", "run_custom_data", "load_run_config",
            "bag_custom_data"]
 
-#: custom_data key -> default file in config/ (every recorded run has these three). The default
-#: is what a bag without them is recomputed with: those bags were recorded before the configs
-#: were, when every run ran the crouch gait (the run default became the upright gait later)
-CONFIG_FILES = {"body": "body.yaml", "gait": CROUCH_GAIT_FILE,
+#: custom_data key -> default file in config/ (every recorded run has these three: the files
+#: the nodes load when given none)
+CONFIG_FILES = {"body": "body.yaml", "gait": RUN_GAIT_FILE,
                 "mechanism": "mechanism_paper.yaml"}
+#: the gait a bag without its configs is recomputed on (:func:`load_run_config`)
+UNRECORDED_GAIT_FILE = CROUCH_GAIT_FILE
 #: the device's default file in config/; its custom_data entry is optional (older bags lack it)
 DEVICE_FILE = "device.yaml"
 _PREFIX = "orthosis/"
@@ -174,7 +175,11 @@ def load_run_config(bag_path: str | os.PathLike | None) -> RunConfig:
         if f"{_PREFIX}device.yaml" in data:
             texts["device"] = data[f"{_PREFIX}device.yaml"]
         return RunConfig(texts, params, True, data.get(f"{_PREFIX}params_file.yaml", ""))
-    # no run configuration in the bag: config/'s defaults, as the nodes load them today
-    texts = {k: Path(config_path(f)).read_text(encoding="utf-8") for k, f in CONFIG_FILES.items()}
+    # no run configuration in the bag: config/'s defaults, as the nodes load them today, but the
+    # gait such a bag ran: bags were recorded without their configs only before the sample bag
+    # (1a7d823), when every run ran the paper-contact crouch gait (the nodes' default until
+    # session 10), not today's run default
+    files = dict(CONFIG_FILES, gait=UNRECORDED_GAIT_FILE)
+    texts = {k: Path(config_path(f)).read_text(encoding="utf-8") for k, f in files.items()}
     texts["device"] = Path(config_path(DEVICE_FILE)).read_text(encoding="utf-8")
     return RunConfig(texts, {}, False)
