@@ -7,7 +7,8 @@ Run: ``python benchmarks/bench_residual.py [--rates 100 500] [--bound 300] [--cy
 
 Each run (on a ROS domain of its own, leased as the tests lease theirs) is ``orthosis bringup``
 on its defaults (the simulated wearer with the EKF phase
-estimate and the cadence step ``step:1.0,1.25@8s``, the orthosis's own mass on the leg), then
+estimate and the cadence step ``step:1.0,1.15@8s`` on the upright gait since session 10, the
+orthosis's own mass on the leg), then
 ``--paper-clock``, then ``--mode loop`` (the paper's clock in one process), at each rate, with
 ``--record`` to a temporary bag. The residual's distribution is the driver's own count, its last
 ``/diagnostics`` value ``residual_nm`` (``|r|`` of every judged knee-step: p50, p99, p99.9, max,
