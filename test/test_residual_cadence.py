@@ -25,7 +25,7 @@ from orthosis_ros.control.torque_residual import TorqueResidual
 from orthosis_ros.sim.wearer import CadenceSchedule, SensorConfig, Wearer
 
 # the simulated driver's model on each gait at 100 Hz, as test_residual_time_scale builds it
-from test_residual_time_scale import model  # noqa: E402,F401  (the fixture)
+from test_residual_time_scale import _judged, model  # noqa: E402,F401  (model: the fixture)
 
 
 def _reading(rows, table, k, gamma, gamma_t):
@@ -201,7 +201,7 @@ def test_the_driver_reads_the_estimates_cadence_sigma_as_the_guards_uncertainty(
 
 def _changes(rows, n):
     """The ticks whose judged rows differ from the tick before's (on the table's clock)."""
-    j = [tuple(rows(k, np.zeros(2), np.zeros(2))[2]) for k in range(n)]
+    j = [tuple(x) for x in _judged(rows, n).tolist()]
     return j, [k for k in range(n) if j[k] != j[k - 1]]
 
 

@@ -72,6 +72,21 @@ def _dense(body, gait, n, half_ticks, gamma, ticks=None, per_tick: int = 16):
     return offsets, q, qd, qdd, tau
 
 
+def _dense_reading(rows, k, gamma, judged, sens, q, qd, qdd, tau):
+    """Tick ``k``'s rows read at the wearer's dense states (offsets, 2) against its phase
+    allowance ``sens`` (2,) on the judged knees: the largest reading over it (N m) and the
+    largest reading's share of it."""
+    excess, ratio = -math.inf, 0.0
+    for i in range(q.shape[0]):
+        A, c = rows(k, q[i], qd[i], gamma)[:2]
+        e = np.abs(np.asarray(A) @ qdd[i] + np.asarray(c) - tau[i])
+        for s in (0, 1):
+            if judged[s]:
+                excess = max(excess, e[s] - sens[s])
+                ratio = max(ratio, e[s] / max(sens[s], 1e-9))
+    return excess, ratio
+
+
 @pytest.mark.parametrize("w,gamma", [(2.5, 1.0), (2.5, 1.25), (7.0, 1.0)])
 def test_the_sensitivity_bounds_the_model_over_the_phase_uncertainty(model, w, gamma):
     """For a wearer exactly on the time-scaled gait at any phase within ``w + 1/2`` ticks of
@@ -94,13 +109,8 @@ def test_the_sensitivity_bounds_the_model_over_the_phase_uncertainty(model, w, g
         judged_ticks += 1
         half = rows(k, table.q[k, K], gamma * table.qd[k, K], gamma)[4]
         wider = max(wider, max(s - h for s, h, j in zip(sens, half, judged) if j))
-        for i in range(offsets.size):
-            A, c = rows(k, q[k, i], qd[k, i], gamma)[:2]
-            e = np.abs(np.asarray(A) @ qdd[k, i] + np.asarray(c) - tau[k, i])
-            for s in (0, 1):
-                if judged[s]:
-                    excess = max(excess, e[s] - sens[s])
-                    ratio = max(ratio, e[s] / max(sens[s], 1e-9))
+        ex, ra = _dense_reading(rows, k, gamma, judged, sens, q[k], qd[k], qdd[k], tau[k])
+        excess, ratio = max(excess, ex), max(ratio, ra)
     assert judged_ticks > n // 6
     assert excess <= 1e-6 * scale, excess
     assert ratio >= 0.6, ratio
@@ -171,13 +181,8 @@ def test_the_sensitivity_bounds_the_model_at_500_hz(gait_file):
         if not any(judged):
             continue
         judged_ticks += 1
-        for i in range(offsets.size):
-            A, c = rows(k, q[a, i], qd[a, i], gamma)[:2]
-            e = np.abs(np.asarray(A) @ qdd[a, i] + np.asarray(c) - tau[a, i])
-            for s in (0, 1):
-                if judged[s]:
-                    excess = max(excess, e[s] - sens[s])
-                    ratio = max(ratio, e[s] / max(sens[s], 1e-9))
+        ex, ra = _dense_reading(rows, k, gamma, judged, sens, q[a], qd[a], qdd[a], tau[a])
+        excess, ratio = max(excess, ex), max(ratio, ra)
     assert judged_ticks > ticks.size // 2
     assert excess <= 1e-6 * scale, excess
     assert ratio >= 0.6, ratio
